@@ -90,6 +90,22 @@ class FloorConfig:
 
 
 @dataclass(frozen=True)
+class RoomConfig:
+    """A closed room around the floor: four walls and a ceiling, diffuse (Lambertian), facing in.
+
+    Reflectances are linear diffuse albedos; the defaults follow EN 12464-1 practice for offices
+    (ceiling 0.7-0.9, walls 0.5-0.8). The floor is the scene's ``[floor]``.
+    """
+
+    enabled: bool = spec(False, doc="false: an open floor (no walls, no ceiling)")
+    size_m: list = spec([8.0, 5.0], length=2, lo=0.5, hi=200.0, doc="inner floor extent along world x, y")
+    centre_m: list = spec([-1.0, 0.0], length=2, lo=-100.0, hi=100.0, doc="floor centre, world x, y")
+    height_m: float = spec(2.8, lo=0.5, hi=50.0, doc="floor to ceiling")
+    wall_reflectance: float = spec(0.6, lo=0.0, hi=1.0, doc="EN 12464-1 practice: 0.5-0.8")
+    ceiling_reflectance: float = spec(0.8, lo=0.0, hi=1.0, doc="EN 12464-1 practice: 0.7-0.9")
+
+
+@dataclass(frozen=True)
 class PanelConfig:
     position_m: list = spec([0.0, 0.0, 2.8], length=3, lo=-100.0, hi=100.0, doc="centre, world")
     size_m: list = spec([0.6, 0.6], length=2, lo=0.01, hi=20.0)
@@ -121,9 +137,14 @@ class DistractorConfig:
 @dataclass(frozen=True)
 class RenderConfig:
     spp: int = spec(16, lo=1, hi=65536)
+    sampler: str = spec("independent", choices=("independent", "stratified", "multijitter", "orthogonal", "ldsampler"),
+                        doc="Mitsuba sampler")
     seed: int = spec(0, lo=0, hi=2**31 - 1)
     frames: int = spec(1, lo=1, hi=1_000_000)
     max_depth: int = spec(4, lo=1, hi=64)
+    integrator: str = spec("nee", choices=("nee", "path"),
+                           doc="nee: light sampling by each light's expected contribution at the shading "
+                               "point (mirrorbench.render.integrator); path: Mitsuba's path tracer")
     exr: bool = spec(False, doc="also write linear EXR")
 
 
@@ -144,6 +165,7 @@ class Scene:
     marker: MarkerConfig = field(default_factory=MarkerConfig)
     floor: FloorConfig = field(default_factory=FloorConfig)
     lighting: LightingConfig = field(default_factory=LightingConfig)
+    room: RoomConfig = field(default_factory=RoomConfig)
     distractors: list[DistractorConfig] = field(default_factory=list)
     render: RenderConfig = field(default_factory=RenderConfig)
     motion: MotionConfig = field(default_factory=MotionConfig)
@@ -251,6 +273,27 @@ def _cross_check(s: Scene) -> None:
             raise ConfigError(s.source, "camera.calibration", s.camera.calibration, "an existing OpenCV YAML file")
     if s.marker.inner_id is not None and s.marker.inner_id == s.marker.outer_id:
         raise ConfigError(s.source, "marker.inner_id", s.marker.inner_id, "an ID different from marker.outer_id")
+    if s.room.enabled:
+        _check_room(s)
     tex = s.floor.texture
     if tex not in ("none", "carpet", "concrete", "grass") and not s._resolve(tex).is_file():
         raise ConfigError(s.source, "floor.texture", tex, "none, carpet, concrete, grass, or an existing image")
+
+
+def _check_room(s: Scene) -> None:
+    """Everything of a closed room lies inside it: lights, marker, the camera."""
+    r = s.room
+    (x0, x1), (y0, y1) = ((r.centre_m[0] - r.size_m[0] / 2, r.centre_m[0] + r.size_m[0] / 2),
+                          (r.centre_m[1] - r.size_m[1] / 2, r.centre_m[1] + r.size_m[1] / 2))
+    inside = lambda p: x0 < p[0] < x1 and y0 < p[1] < y1  # noqa: E731
+    where = f"inside the room (x in ({x0:g}, {x1:g}), y in ({y0:g}, {y1:g}), z below room.height_m = {r.height_m:g})"
+    for i, p in enumerate(s.lighting.panels if s.lighting.kind == "indoor" else []):
+        if not inside(p.position_m) or not p.position_m[2] < r.height_m:
+            raise ConfigError(s.source, f"lighting.panels[{i}].position_m", p.position_m,
+                              where + " (a panel on the ceiling sits a little below it)")
+    if not inside(s.marker.position_m):
+        raise ConfigError(s.source, "marker.position_m", s.marker.position_m, where)
+    lens = (s.T_world_body() @ s.camera_mount().T_body_cam)[:3, 3]
+    if not inside(lens) or not 0 < lens[2] < r.height_m:
+        raise ConfigError(s.source, "rig.distance_m", s.rig.distance_m,
+                          f"a camera position {where}; the lens would be at {np.round(lens, 3).tolist()}")

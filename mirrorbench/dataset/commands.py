@@ -1,5 +1,10 @@
 """``mirrorbench render SCENE.toml --out DIR``: render a dataset (images + ground truth + manifest).
 
+The images are what the scene describes: with ``[sensor] enabled``, ``[video] codec`` or
+``[sensor.blur] enabled`` they go through the sensor/ISP, the video link and the motion blur
+(:func:`mirrorbench.sensor.pipeline.render_realistic_dataset`), else they are the clean sRGB
+encoding of the render.
+
 Everything is validated (scene file, every field, the frame/spp/seed values, the output
 directory's writability, a conflicting dataset) before anything is rendered; a failure at that
 stage leaves nothing behind. An interrupted render keeps its complete frames; rerunning the same
@@ -30,6 +35,7 @@ def register(subparsers) -> None:
 def run_render(args) -> int:
     from mirrorbench.config.scene import load_scene
     from mirrorbench.dataset.writer import render_dataset
+    from mirrorbench.sensor.pipeline import render_realistic_dataset, uses_image_pipeline
 
     overrides = list(args.overrides)
     # Map the flags onto the schema so they get the same validation and error messages.
@@ -42,8 +48,16 @@ def run_render(args) -> int:
     scene = load_scene(args.scene, overrides)
     # Geometry sanity before rendering: the models build (raises clear InputErrors).
     scene.camera_model(), scene.marker_model(), scene.mirror_model().geometry(scene.camera_mount())
-    out = render_dataset(scene, args.out, progress=not args.no_progress, overwrite=args.overwrite)
-    print(f"mirrorbench render: wrote {scene.render.frames} frame(s) to {out}")
+    realistic = uses_image_pipeline(scene)
+    render = render_realistic_dataset if realistic else render_dataset
+    out = render(scene, args.out, progress=not args.no_progress, overwrite=args.overwrite)
+    what = ""
+    if realistic:
+        parts = [n for n, on in (("sensor", scene.sensor.enabled), (f"video {scene.video.codec}",
+                                                                   scene.video.codec != "none"),
+                                 ("motion blur", scene.sensor.blur.enabled)) if on]
+        what = " through " + " + ".join(parts)
+    print(f"mirrorbench render: wrote {scene.render.frames} frame(s){what} to {out}")
     return 0
 
 

@@ -21,17 +21,48 @@ TELLO_FX, TELLO_FY = 917.81827939, 917.18708274
 TELLO_CX, TELLO_CY = 476.59532407, 355.80783597
 TELLO_DIST = (3.27275201e-03, -3.06212395e-01, -5.33889749e-05, -1.44196789e-03, 1.26527880e00)
 
-#: Thin-lens estimate for the Tello (derivation, not a fit): 5 MP sensor 2592 px wide with
-#: 1.4 um pixels, streamed full-width at 960 px -> 3.78 um per stream pixel; f = fx * pitch
-#: = 917.8 * 3.78 um = 3.47 mm; f-number 2.2 (fixed-aperture phone-class module) ->
-#: aperture radius f / (2 N) = 0.79 mm. A fixed-focus module is set near its hyperfocal
-#: distance H = f^2 / (N c) with c = one stream pixel: H = 1.45 m.
-TELLO_PIXEL_PITCH_M = 1.4e-6 * 2592 / 960
-TELLO_F_NUMBER = 2.2
-TELLO_FOCAL_LENGTH_M = TELLO_FX * TELLO_PIXEL_PITCH_M
+#: The Tello's lens and sensor, derived from the calibration and the facts of real Tello photos
+#: (DESIGN.md, "Facts from real Tello photos"; EXIF of 2592x1936 photos, model RZ001):
+#:
+#: - focal length: 1.98 mm (EXIF) -- a fact;
+#: - native pixel pitch: 1.98 mm / 1860 px (fx of a checkerboard calibration at 2592x1936)
+#:   = 1.065 um (derived);
+#: - the 960x720 stream: fx = 917.8 px is 1860 / 917.8 = 2.03 native pixels per stream pixel, a
+#:   central crop of 1946 x 1459 native pixels scaled down 2.03x: 4.11 native pixels per stream
+#:   pixel by area (derived; DJI's 82.6 deg is the full sensor's diagonal, the stream spans 55 deg
+#:   horizontally, 66 deg diagonally);
+#: - f-number 2.2: ASSUMPTION -- the EXIF value, taken as the physical aperture of the fixed lens;
+#:   aperture radius f / (2 N) = 0.45 mm;
+#: - focus distance: ASSUMPTION -- a fixed-focus module set at the hyperfocal distance for a circle
+#:   of confusion of one stream pixel (2.16 um on the sensor): H = f^2 / (N c) + f = 0.83 m, so
+#:   everything from H / 2 = 0.41 m to infinity is blurred by at most one stream pixel.
+TELLO_FOCAL_LENGTH_M = 1.98e-3
+TELLO_FULL_RES_FX_PX = 1860.0
+TELLO_NATIVE_PIXEL_PITCH_M = TELLO_FOCAL_LENGTH_M / TELLO_FULL_RES_FX_PX
+#: Native pixels along one stream pixel (linear) and per stream pixel (area).
+TELLO_STREAM_BINNING = TELLO_FULL_RES_FX_PX / TELLO_FX
+TELLO_NATIVE_PIXELS_PER_STREAM_PIXEL = TELLO_STREAM_BINNING**2
+#: One stream pixel's pitch on the sensor (m).
+TELLO_PIXEL_PITCH_M = TELLO_FOCAL_LENGTH_M / TELLO_FX
+TELLO_F_NUMBER = 2.2  # assumption: the EXIF value
 TELLO_APERTURE_RADIUS_M = TELLO_FOCAL_LENGTH_M / (2 * TELLO_F_NUMBER)
-TELLO_FOCUS_DISTANCE_M = TELLO_FOCAL_LENGTH_M**2 / (TELLO_F_NUMBER * TELLO_PIXEL_PITCH_M)
+TELLO_FOCUS_DISTANCE_M = TELLO_FOCAL_LENGTH_M**2 / (TELLO_F_NUMBER * TELLO_PIXEL_PITCH_M) + TELLO_FOCAL_LENGTH_M
 
+
+def tello_lens_summary() -> dict:
+    """The derived lens and sensor numbers of the Tello preset (SI units; pixels of the stream),
+    with the defocus blur (circle-of-confusion diameter, stream pixels) at typical depths."""
+    cam = CameraModel.tello()
+    depths = {"mirror_edge_0.01m": 0.01, "0.5m": 0.5, "1.5m": 1.5, "3.3m": 3.3, "6m": 6.0, "infinity": 1e9}
+    return {"focal_length_m": TELLO_FOCAL_LENGTH_M, "native_pixel_pitch_m": TELLO_NATIVE_PIXEL_PITCH_M,
+            "stream_binning": TELLO_STREAM_BINNING,
+            "native_pixels_per_stream_pixel": TELLO_NATIVE_PIXELS_PER_STREAM_PIXEL,
+            "stream_crop_native_px": (TELLO_WIDTH * TELLO_STREAM_BINNING, TELLO_HEIGHT * TELLO_STREAM_BINNING),
+            "f_number": TELLO_F_NUMBER, "aperture_radius_m": TELLO_APERTURE_RADIUS_M,
+            "focus_distance_m": TELLO_FOCUS_DISTANCE_M,
+            "hfov_deg": math.degrees(2 * math.atan(TELLO_WIDTH / 2 / TELLO_FX)),
+            "dfov_deg": math.degrees(2 * math.atan(math.hypot(TELLO_WIDTH, TELLO_HEIGHT) / 2 / TELLO_FX)),
+            "defocus_px": {k: float(cam.defocus_blur_px(z)) for k, z in depths.items()}}
 
 @dataclass(frozen=True)
 class CameraModel:

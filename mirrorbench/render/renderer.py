@@ -64,7 +64,7 @@ class Renderer:
         self.T_world_marker0 = scene.T_world_marker()
         T_world_cam = self.T_world_body0 @ self.T_body_cam
         if sensor_type == "opencv":
-            sd = sensor.sensor_dict(self.camera, T_world_cam)
+            sd = sensor.sensor_dict(self.camera, T_world_cam, sampler=scene.render.sampler, spp=scene.render.spp)
         else:
             sd = sensor.perspective_sensor_dict(self.camera, T_world_cam)
         self._to_world_fn = sensor.to_world_from_T_world_cam
@@ -88,7 +88,17 @@ class Renderer:
         self._scene = mi.load_dict(self._spec.mi_dict)
         self._params = mi.traverse(self._scene)
         self._light_scale = float(scene.lighting.scale)
+        self.integrator_name = str(scene.render.integrator)
+        if self.integrator_name == "nee" and not integrator_overrides:
+            from mirrorbench.render.integrator import light_set, make_integrator
+
+            self._integrator = make_integrator(light_set(scene), self._spec.max_depth, self._spec.rr_depth,
+                                               self._light_scale)
+        else:
+            self.integrator_name = "path"
+            self._integrator = None  # the scene's own (Mitsuba's path tracer)
         self._last = {}
+        self._crop = (0, 0, int(self.camera.width), int(self.camera.height))
         self.stats = {"variant": self.variant, "frames": 0, "renders": 0, "kernel_launches": 0,
                       "kernel_compilations": 0, "kernel_disk_loads": 0, "compilations_per_render": [], "load_s": time.perf_counter() - t0,
                       "last_render_s": None}
@@ -141,29 +151,67 @@ class Renderer:
             self._light_scale = float(light_scale)
             for key, base in self._spec.emitters.items():
                 self._params[key] = type(self._params[key])(base * self._light_scale)
+            if self._integrator is not None:
+                self._integrator.set_scale(self._light_scale)
         self._params.update()
 
-    def _render(self, spp: int, seed: int):
+    def _set_crop(self, crop) -> None:
+        """Set the film's crop window ``(x0, y0, w, h)`` (pixels), or the whole frame for None."""
+        W, H = int(self.camera.width), int(self.camera.height)
+        x0, y0, w, h = (0, 0, W, H) if crop is None else crop
+        if (x0, y0, w, h) == self._crop:
+            return
+        film = self._scene.sensors()[0].film()
+        fp = self._mi.traverse(film)
+        fp["crop_size"] = self._mi.ScalarVector2u(int(w), int(h))
+        fp["crop_offset"] = self._mi.ScalarPoint2u(int(x0), int(y0))
+        fp.update()
+        self._crop = (x0, y0, w, h)
+
+    def _render(self, spp: int, seed: int, crop=None):
         mi, dr = self._mi, self._dr
         seed = int(seed) % 2**32
         seed_v = seed if self.variant == "scalar_rgb" else dr.opaque(mi.UInt32, seed)
-        img = mi.render(self._scene, spp=int(spp), seed=seed_v)
+        self._set_crop(crop)
+        if self._integrator is None:
+            img = mi.render(self._scene, spp=int(spp), seed=seed_v)
+        else:
+            img = mi.render(self._scene, integrator=self._integrator, spp=int(spp), seed=seed_v)
         arr = np.asarray(img, dtype=np.float32)  # forces evaluation
         return arr[..., :3]
 
+    def check_crop(self, crop) -> tuple[int, int, int, int] | None:
+        """Validate a crop window ``(x0, y0, w, h)`` (pixels, integers) against the frame size."""
+        if crop is None:
+            return None
+        W, H = int(self.camera.width), int(self.camera.height)
+        try:
+            x0, y0, w, h = (int(v) for v in crop)
+            ok = all(float(v) == int(v) for v in crop)
+        except (TypeError, ValueError):
+            ok = False
+        if not ok or not (0 <= x0 and 0 <= y0 and w >= 1 and h >= 1 and x0 + w <= W and y0 + h <= H):
+            raise InputError(f"crop must be 4 integers (x0, y0, w, h) with 0 <= x0, 0 <= y0, w, h >= 1, "
+                             f"x0 + w <= {W} and y0 + h <= {H} (the frame), got {crop!r}")
+        return (x0, y0, w, h)
+
     # ------------------------------------------------------------------ public API
     def render(self, T_world_body, T_world_marker=None, spp=None, seed: int = 0, plane_poses=None,
-               light_scale=None) -> np.ndarray:
+               light_scale=None, crop=None) -> np.ndarray:
         """Render one frame; returns (H, W, 3) float32 linear RGB.
 
         ``T_world_body``: body (FRD) -> world, 4x4. ``T_world_marker``: marker -> world (default:
         the scene's). ``spp``: samples per pixel (default: the scene's ``render.spp``).
         ``plane_poses``: ``{name: T_world_plane}`` for textured planes. ``light_scale``: multiplier
-        on every emitter (default: the scene's ``lighting.scale``).
+        on every emitter (default: the scene's ``lighting.scale``). ``crop``: ``(x0, y0, w, h)``
+        pixels: render only that window (returns (h, w, 3)); its pixels have the same expected
+        values as the same pixels of the full frame (not the same noise). Each window size
+        compiles its kernels once.
         """
         t0 = time.perf_counter()
+        crop = self.check_crop(crop)
         self._update(T_world_body, T_world_marker, plane_poses, light_scale)
-        img = self._render(self.default_spp if spp is None else _check_spp(spp), seed)
+        img = self._render(self.default_spp if spp is None else _check_spp(spp), seed, crop)
         self._record_kernels()
         self.stats["frames"] += 1
         self.stats["renders"] += 1

@@ -253,6 +253,33 @@ def _floor(scene) -> dict:
     return {"type": "rectangle", "to_world": _xf(_rect_T(np.eye(4), f.size_m / 2, f.size_m / 2)), "bsdf": bsdf}
 
 
+def _diffuse(reflectance) -> dict:
+    return {"type": "diffuse", "reflectance": {"type": "rgb", "value": reflectance}}
+
+
+def _room(room) -> dict:
+    """The room's inner faces: ``wall_x0``/``wall_x1``/``wall_y0``/``wall_y1`` (normals into the
+    room) and ``ceiling`` (normal down), diffuse rectangles."""
+    (x0, x1), (y0, y1) = ((room.centre_m[0] - room.size_m[0] / 2, room.centre_m[0] + room.size_m[0] / 2),
+                          (room.centre_m[1] - room.size_m[1] / 2, room.centre_m[1] + room.size_m[1] / 2))
+    h, cx, cy = room.height_m, room.centre_m[0], room.centre_m[1]
+    ex, ey, ez = np.eye(3)
+    faces = {  # name: (centre, u axis, v axis, normal, half u, half v); u x v = normal
+        "wall_x0": ([x0, cy, h / 2], ey, ez, ex, room.size_m[1] / 2, h / 2),
+        "wall_x1": ([x1, cy, h / 2], ez, ey, -ex, h / 2, room.size_m[1] / 2),
+        "wall_y0": ([cx, y0, h / 2], ez, ex, ey, h / 2, room.size_m[0] / 2),
+        "wall_y1": ([cx, y1, h / 2], ex, ez, -ey, room.size_m[0] / 2, h / 2),
+        "ceiling": ([cx, cy, h], ey, ex, -ez, room.size_m[1] / 2, room.size_m[0] / 2),
+    }
+    out = {}
+    for name, (c, u, v, n, hu, hv) in faces.items():
+        assert np.allclose(np.cross(u, v), n)
+        T = make_T(np.stack([u, v, n], axis=1), c) @ np.diag([hu, hv, 1.0, 1.0])
+        refl = room.ceiling_reflectance if name == "ceiling" else room.wall_reflectance
+        out[name] = {"type": "rectangle", "to_world": _xf(T), "bsdf": _diffuse(float(refl))}
+    return out
+
+
 def _box(d) -> dict:
     sx, sy, sz = d.size_m
     T = make_T(rot_z(math.radians(d.yaw_deg)), [d.position_m[0], d.position_m[1], d.position_m[2] + sz / 2])
@@ -323,6 +350,11 @@ def build_scene_dict(scene, camera, geom, T_world_cam: np.ndarray, T_world_marke
     if env > 0:
         d["environment"] = {"type": "constant", "radiance": {"type": "rgb", "value": env * s}}
         spec.emitters["environment.radiance.value"] = env
+
+    # ---- room (walls and ceiling)
+    room = getattr(scene, "room", None)
+    if room is not None and room.enabled:
+        d.update(_room(room))
 
     # ---- distractors
     for i, b in enumerate(scene.distractors):

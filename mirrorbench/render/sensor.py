@@ -11,8 +11,10 @@ and a sensor placed with the OpenCV pose ``T_world_cam`` has ``to_world = T_worl
 :func:`to_world_from_T_world_cam` and :func:`T_world_cam_from_to_world` are the only converters.
 
 Pixels: OpenCV convention, pixel ``i`` has its centre at ``u = i``. Mitsuba hands a sensor a film
-sample ``s`` in ``[0, 1)^2`` over the whole film (pixel ``i`` covers ``[i/W, (i+1)/W)``, row 0 at
-the top), so ``u = s_x W - 0.5`` and ``v = s_y H - 0.5``.
+sample ``s`` in ``[0, 1)^2`` over the film's crop window (offset ``(x0, y0)``, size ``(w, h)``; the
+whole film unless a crop is set: pixel ``i`` covers ``[i/W, (i+1)/W)``, row 0 at the top), so
+``u = x0 + s_x w - 0.5`` and ``v = y0 + s_y h - 0.5``. The crop is read when the kernel is traced:
+each crop window size compiles its own kernel.
 
 The sensor undistorts ``(u, v)`` by fixed-point iteration (vectorised Dr.Jit code traced into the
 render kernel), then samples a thin-lens aperture of radius ``aperture_radius`` (metres) focused on
@@ -55,7 +57,8 @@ def T_world_cam_from_to_world(to_world: np.ndarray) -> np.ndarray:
 
 
 def sensor_dict(camera, T_world_cam: np.ndarray, near_clip_m: float = DEFAULT_NEAR_CLIP_M,
-                far_clip_m: float = 1e4, iterations: int = UNDISTORT_ITERATIONS) -> dict:
+                far_clip_m: float = 1e4, iterations: int = UNDISTORT_ITERATIONS, sampler: str = "independent",
+                spp: int = 16) -> dict:
     """A ``mi.load_dict`` entry for the distorting thin-lens sensor of ``camera`` (a CameraModel).
 
     The film is an RGB ``hdrfilm`` at the camera's resolution with a box filter (each sample
@@ -74,6 +77,7 @@ def sensor_dict(camera, T_world_cam: np.ndarray, near_clip_m: float = DEFAULT_NE
         "focus_distance": float(camera.focus_distance_m),
         "near_clip": float(near_clip_m), "far_clip": float(far_clip_m), "iterations": int(iterations),
         "film": film_dict(camera),
+        "sampler": {"type": str(sampler), "sample_count": int(spp)},
     }
 
 
@@ -156,8 +160,11 @@ def _make_sensor_class():
         def _local_ray(self, position_sample, aperture_sample):
             """Ray origin and unit direction in the OpenCV camera frame, and the direction's z."""
             k1, k2, p1, p2, k3 = self.k
-            u = position_sample.x * self.width - 0.5
-            v = position_sample.y * self.height - 0.5
+            film = self.film()
+            (x0, y0), (w, h) = film.crop_offset(), film.crop_size()
+            # Full frame: the same expression as without a crop (bit-identical kernels and images).
+            u = position_sample.x * int(w) - 0.5 if x0 == 0 else position_sample.x * int(w) + (int(x0) - 0.5)
+            v = position_sample.y * int(h) - 0.5 if y0 == 0 else position_sample.y * int(h) + (int(y0) - 0.5)
             xd = (u - self.cx) / self.fx
             yd = (v - self.cy) / self.fy
             x, y = mi.Float(xd), mi.Float(yd)

@@ -13,7 +13,19 @@ Sources
 - Tello stream: 960x720 H.264 (yuv420p) at 30 fps over UDP; the SDK's ``setbitrate`` command
   selects 1-5 Mbit/s or auto. Community drivers (TelloPy, DJI Tello-Python) request an IDR frame
   (command 0x25) to resync, so the stream uses a short GOP; we assume 1 s (30 frames).
-- Lens: f/2.2 fixed aperture, f = 3.47 mm (see ``mirrorbench.optics.camera``).
+- Lens and pixels: f = 1.98 mm at f/2.2 (assumed from EXIF), native pitch 1.065 um, the stream a
+  central crop binned 2.03x: 4.11 native pixels per stream pixel (``mirrorbench.optics.camera``,
+  derived from fx and the facts of real Tello photos).
+- The Tello's sensor itself is not published; its pixels (1.065 um) are smaller than the
+  OV5647's (1.4 um). ASSUMPTION: the OV5647's full well per unit area (4.3 ke- / 1.96 um^2 =
+  2.19 ke-/um^2) and its read noise (1.7 e-) per native pixel: full well 2.48 ke-.
+
+Radiometric unit: the renderer's linear value is an in-band radiance per colour channel,
+W sr^-1 m^-2 (the sensor's electrons: :func:`mirrorbench.sensor.isp.radiometric_e_per_s`). For
+white light with a flat spectrum within each ~100 nm channel band (ASSUMPTION), one unit in each
+channel is a luminance of 683 lm/W x (106.7 nm / 100 nm) = 729 cd/m^2
+(:data:`LUMINANCE_PER_UNIT_CD_M2`; 106.7 nm is the integral of the CIE photopic curve V over
+400-700 nm), and an irradiance of one unit per channel is 729 lx.
 """
 
 from __future__ import annotations
@@ -21,13 +33,17 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from mirrorbench.config.schema import spec
+from mirrorbench.optics.camera import TELLO_NATIVE_PIXEL_PITCH_M, TELLO_NATIVE_PIXELS_PER_STREAM_PIXEL
 
-#: Native sensor width over stream width: each stream pixel averages (2592/960)^2 = 7.29 native
-#: pixels (2x2 binning + the ISP scaler), which raises the effective full well and read noise.
-TELLO_NATIVE_PIXELS_PER_STREAM_PIXEL = (2592 / 960) ** 2
+#: cd/m^2 per linear render unit (per channel) for white light (see the module docstring).
+LUMINANCE_PER_UNIT_CD_M2 = 683.0 * 106.7 / 100.0
 
 OV5647_FULL_WELL_E = 4300.0
+OV5647_PIXEL_PITCH_M = 1.4e-6
 OV5647_READ_NOISE_E = 4300.0 / 10 ** (68.0 / 20.0)  # 1.7 e-
+#: The Tello's native pixel: the OV5647's full well per area at the Tello's pitch (assumption).
+TELLO_FULL_WELL_E = OV5647_FULL_WELL_E * (TELLO_NATIVE_PIXEL_PITCH_M / OV5647_PIXEL_PITCH_M) ** 2
+TELLO_READ_NOISE_E = OV5647_READ_NOISE_E
 OV5647_ADC_BITS = 10
 #: Black-level (pedestal) target of OmniVision 10-bit sensors' BLC loop: 16 DN of 1023.
 OV5647_BLACK_LEVEL_DN = 16.0
@@ -79,8 +95,9 @@ class SensorConfig:
     ae_max_exposure_s: float = spec(1.0 / 30.0, lo=1e-5, hi=1.0, doc="AE ceiling = frame period")
     ae_min_exposure_s: float = spec(1e-4, lo=1e-6, hi=1.0)
     ae_max_gain: float = spec(16.0, lo=1.0, hi=64.0, doc="AE analog-gain ceiling")
-    full_well_e: float = spec(OV5647_FULL_WELL_E, lo=1.0, hi=1e7, doc="native pixel, e-")
-    read_noise_e: float = spec(OV5647_READ_NOISE_E, lo=0.0, hi=1e4, doc="native pixel, e- rms")
+    full_well_e: float = spec(TELLO_FULL_WELL_E, lo=1.0, hi=1e7,
+                              doc="native pixel, e- (assumption: the OV5647's per area at 1.065 um)")
+    read_noise_e: float = spec(TELLO_READ_NOISE_E, lo=0.0, hi=1e4, doc="native pixel, e- rms (assumption: OV5647)")
     pixels_per_stream_pixel: float = spec(TELLO_NATIVE_PIXELS_PER_STREAM_PIXEL, lo=1.0, hi=1e4,
                                           doc="native pixels averaged into one output pixel")
     adc_bits: int = spec(OV5647_ADC_BITS, lo=6, hi=16)
@@ -98,7 +115,8 @@ class SensorConfig:
     f_number: float = spec(2.2, lo=0.5, hi=32.0)
     lens_transmission: float = spec(0.9, lo=0.01, hi=1.0)
     quantum_efficiency: float = spec(0.5, lo=0.01, hi=1.0, doc="incl. the colour filter")
-    pixel_pitch_m: float = spec(1.4e-6, lo=1e-7, hi=1e-4, doc="native pixel pitch")
+    pixel_pitch_m: float = spec(TELLO_NATIVE_PIXEL_PITCH_M, lo=1e-7, hi=1e-4,
+                                doc="native pixel pitch (1.98 mm / 1860 px, optics.camera)")
     wavelength_m: float = spec(550e-9, lo=300e-9, hi=1100e-9, doc="photon energy hc/lambda per channel")
     blur: BlurConfig = field(default_factory=BlurConfig)
 

@@ -19,7 +19,8 @@ Exposure ``k_e`` (electrons per unit linear render value):
   an on-axis pixel, Mitsuba radiance per channel taken as in-band W sr^-1 m^-2)
   ``K_rad = pi * tau / (4 N^2) * A_pix * QE * lambda / (h c)``  [e- s^-1 per unit radiance],
   ``A_pix`` the native pixel area times the native pixels averaged per output pixel. Default
-  Tello values give K_rad = 2.9e6 e-/s: at 10 ms a radiance of 1.0 is ~0.9 of full scale.
+  Tello values give K_rad = 9.4e5 e-/s and an effective full well of 10.2 ke-: at 10 ms a
+  radiance of 1.0 is ~0.9 of full scale.
 
 Native pixels averaged per output pixel (``b``) act as one pixel with full well ``b * FW`` and
 read noise ``sqrt(b) * r``. Noise is seeded by ``(seed, frame_index)`` (numpy Generator).

@@ -86,6 +86,13 @@ class MotionRenderer:
             self._r.close()
 
 
+def uses_image_pipeline(scene) -> bool:
+    """True when the scene's images differ from the clean render: sensor, video link or blur on."""
+    sensor = getattr(scene, "sensor", None) or SensorConfig()
+    video = getattr(scene, "video", None) or VideoConfig()
+    return bool(sensor.enabled or video.codec != "none" or sensor.blur.enabled)
+
+
 def render_realistic_dataset(scene, out_dir, renderer=None, **kwargs):
     """``render_dataset`` with the scene's sensor/ISP + video link (postprocess) and motion blur
     (a :class:`MotionRenderer`). ``kwargs`` go to ``render_dataset``; returns its path."""
