@@ -80,3 +80,27 @@ def test_defocus_zero_at_focus_distance():
     z = 0.5
     expected = cam.fx * 2 * cam.aperture_radius_m * abs(1 / z - 1 / cam.focus_distance_m)
     assert cam.defocus_blur_px(z) == pytest.approx(expected)
+
+
+def test_tello_lens_follows_from_the_calibration_and_the_photo_facts():
+    """DESIGN.md's photo facts: f = 1.98 mm (EXIF), fx = 1860 px at 2592x1936, the stream a central
+    crop of ~1950 x 1460 native pixels (~4 per stream pixel), 55 deg horizontal / 66 deg diagonal."""
+    from mirrorbench.optics.camera import tello_lens_summary
+
+    cam = CameraModel.tello()
+    t = tello_lens_summary()
+    assert t["native_pixel_pitch_m"] == pytest.approx(1.98e-3 / 1860)
+    assert t["native_pixels_per_stream_pixel"] == pytest.approx((1860 / cam.fx) ** 2)
+    assert 3.9 < t["native_pixels_per_stream_pixel"] < 4.3
+    assert t["stream_crop_native_px"] == pytest.approx((1950, 1460), rel=0.01)
+    assert t["hfov_deg"] == pytest.approx(55, abs=0.5) and t["dfov_deg"] == pytest.approx(66, abs=0.5)
+    assert cam.aperture_radius_m == pytest.approx(1.98e-3 / (2 * 2.2))
+    # focused at the hyperfocal distance for one stream pixel: infinity blurs to one stream pixel
+    # (the circle of confusion, diameter in stream pixels, at z -> infinity)
+    assert cam.defocus_blur_px(1e12) == pytest.approx(1.0, rel=0.01)
+    assert cam.defocus_blur_px(cam.focus_distance_m / 2) == pytest.approx(1.0, rel=0.01)
+    from mirrorbench.sensor.config import SensorConfig
+
+    c = SensorConfig()
+    assert c.pixels_per_stream_pixel == pytest.approx(t["native_pixels_per_stream_pixel"])
+    assert c.pixel_pitch_m == pytest.approx(t["native_pixel_pitch_m"])

@@ -51,3 +51,22 @@ def test_realistic_dataset_is_deterministic_and_differs(tmp_path, renderer):
     clean = _images(render_realistic_dataset(load_scene(ROOT / "scenes" / "table1_indoor.toml", TINY),
                                              tmp_path / "clean", renderer=renderer, progress=False))
     assert all(x.shape == y.shape and not np.array_equal(x, y) for x, y in zip(one, clean))
+
+
+def test_render_command_goes_through_the_scenes_sensor_video_and_blur(tmp_path, capsys):
+    """``mirrorbench render`` writes what the scene describes: with [sensor], [video] and
+    [sensor.blur] enabled, the images of render_realistic_dataset, not the clean encoding."""
+    from mirrorbench import cli
+
+    sets = [a for kv in TINY + REAL for a in ("--set", kv)]
+    out = tmp_path / "cli"
+    assert cli.main(["render", str(ROOT / "scenes" / "table1_indoor.toml"), "--out", str(out), "--no-progress",
+                     *sets]) == 0
+    assert "through sensor + video h264 + motion blur" in capsys.readouterr().out
+    scene = load_scene(ROOT / "scenes" / "table1_indoor.toml", TINY + REAL)
+    ref = _images(render_realistic_dataset(scene, tmp_path / "ref", progress=False))
+    got = _images(out)
+    assert len(got) == 3 and all(np.array_equal(x, y) for x, y in zip(got, ref))
+    clean = _images(render_realistic_dataset(load_scene(ROOT / "scenes" / "table1_indoor.toml", TINY),
+                                             tmp_path / "clean", progress=False))
+    assert not any(np.array_equal(x, y) for x, y in zip(got, clean))

@@ -136,9 +136,11 @@ class DistractorConfig:
 
 @dataclass(frozen=True)
 class RenderConfig:
-    spp: int = spec(16, lo=1, hi=65536)
-    sampler: str = spec("independent", choices=("independent", "stratified", "multijitter", "orthogonal", "ldsampler"),
-                        doc="Mitsuba sampler")
+    spp: int = spec(64, lo=1, hi=65536, doc="samples per pixel; 64: render noise below the sensor's shot "
+                                            "noise on the Table 1 floor (mirrorbench doctor)")
+    sampler: str = spec("multijitter", choices=("independent", "stratified", "multijitter", "orthogonal", "ldsampler"),
+                        doc="Mitsuba sampler; multijitter: the least noise at equal time (measured); images "
+                            "are identical across Dr.Jit thread counts at spp = 4^k (1, 4, 16, 64, 256, 1024)")
     seed: int = spec(0, lo=0, hi=2**31 - 1)
     frames: int = spec(1, lo=1, hi=1_000_000)
     max_depth: int = spec(4, lo=1, hi=64)

@@ -42,8 +42,14 @@ class Renderer:
         ``"opencv"`` (default): the distorting thin-lens sensor of :mod:`.sensor`.
         ``"perspective"``: Mitsuba's built-in sensor (no distortion; for speed baselines only).
     integrator_overrides : dict, optional
-        Entries merged into the ``path`` integrator's dict (e.g. ``{"rr_depth": 5}``, Mitsuba's
-        default, to time the renderer as it was before :data:`.scene_builder.RR_DEPTH`).
+        Entries merged into Mitsuba's ``path`` integrator's dict (e.g. ``{"rr_depth": 5}``); given,
+        the renderer uses that integrator instead of the scene's ``render.integrator``.
+
+    The scene's ``render.integrator`` (default ``nee``: :mod:`.integrator`, light sampling by each
+    light's expected contribution) and ``render.sampler`` (default ``multijitter``) choose how the
+    image is estimated, never what it converges to. ``stats["last_spp"]`` is the sample count
+    the sampler really took (some round it). Images are identical across Dr.Jit thread counts
+    when :func:`thread_safe_spp` holds for the sampler and spp.
     """
 
     def __init__(self, scene, textured_planes=None, sensor_type: str = "opencv", integrator_overrides=None):
@@ -101,7 +107,8 @@ class Renderer:
         self._crop = (0, 0, int(self.camera.width), int(self.camera.height))
         self.stats = {"variant": self.variant, "frames": 0, "renders": 0, "kernel_launches": 0,
                       "kernel_compilations": 0, "kernel_disk_loads": 0, "compilations_per_render": [], "load_s": time.perf_counter() - t0,
-                      "last_render_s": None}
+                      "last_render_s": None, "last_spp": None, "sampler": str(scene.render.sampler),
+                      "integrator": self.integrator_name}
         self._record_kernels(count_into_renders=False)
 
     # ------------------------------------------------------------------ internals
@@ -178,6 +185,8 @@ class Renderer:
         else:
             img = mi.render(self._scene, integrator=self._integrator, spp=int(spp), seed=seed_v)
         arr = np.asarray(img, dtype=np.float32)  # forces evaluation
+        # Some samplers round the count (ldsampler: powers of four): the samples actually taken.
+        self.stats["last_spp"] = int(self._scene.sensors()[0].sampler().sample_count())
         return arr[..., :3]
 
     def check_crop(self, crop) -> tuple[int, int, int, int] | None:
@@ -237,6 +246,7 @@ class Renderer:
         for i, (T, s) in enumerate(zip(poses, shares)):
             self._update(T, T_world_marker, plane_poses, light_scale)
             img = self._render(s, seed * n + i)
+            s = self.stats["last_spp"]  # weight by the samples the sampler really took
             acc = img * s if acc is None else acc + img * s
             wsum += s
             self.stats["renders"] += 1
@@ -270,6 +280,18 @@ def _check_T(T, name: str) -> np.ndarray:
     if T.shape != (4, 4) or not np.isfinite(T).all():
         raise InputError(f"{name} must be a finite 4x4 matrix, got shape {T.shape}")
     return T
+
+
+#: spp values whose images do not depend on the Dr.Jit thread count, per sampler (measured:
+#: 1 / 2 / 4 threads, experiments/perf/render_threads.py). The independent sampler: powers of two;
+#: the others: powers of four (other counts give other noise with another thread count).
+def thread_safe_spp(sampler: str, spp: int) -> bool:
+    """True when ``spp`` samples of ``sampler`` give the same image whatever the thread count."""
+    n = int(spp)
+    pow2 = n >= 1 and (n & (n - 1)) == 0
+    if sampler == "independent":
+        return pow2
+    return pow2 and (n.bit_length() - 1) % 2 == 0
 
 
 def _check_spp(spp) -> int:
