@@ -180,7 +180,9 @@ def coverage_renderer():
     from mirrorbench.config.scene import load_scene
     from mirrorbench.render.renderer import Renderer
 
-    s = load_scene("scenes/table1_indoor.toml", ["camera.scale=0.25", "render.max_depth=3"])
+    # The open-floor Table 1 scene: its brighter lighting is what the 0.1 change threshold below
+    # was chosen for (this is a test of the views' geometry, not of the lighting).
+    s = load_scene("scenes/table1_open.toml", ["camera.scale=0.25", "render.max_depth=3"])
     r = Renderer(s)
     yield s, r
     r.close()

@@ -49,8 +49,9 @@ def test_realism_experiment_variants_validate_and_apply():
     clean = point_scene(base, {"variant": "clean", "rig.distance_m": 3.0}, exp.source, exp.variants)
     assert clean.camera.aperture_radius_m == 0.0 and effects_enabled(clean) == []
     assert effects_enabled(point_scene(base, {"variant": "h264"}, exp.source, exp.variants)) == ["video"]
-    assert effects_enabled(point_scene(base, {"variant": "all"}, exp.source, exp.variants)) == [
-        "sensor", "video", "motion"]
+    # the tripod rig does not vibrate: "all" is sensor + link (vibration blur is the flight variant)
+    assert effects_enabled(point_scene(base, {"variant": "all"}, exp.source, exp.variants)) == ["sensor", "video"]
+    assert effects_enabled(point_scene(base, {"variant": "motion"}, exp.source, exp.variants)) == ["motion"]
     sh = point_scene(base, {"variant": "shadow"}, exp.source, exp.variants)
     assert len(sh.distractors) == len(base.distractors) + 1
     out = point_scene(base, {"variant": "outdoor_evening"}, exp.source, exp.variants)
@@ -64,7 +65,7 @@ def test_realism_experiment_variants_validate_and_apply():
 
 def test_table1_default_is_realistic_and_clean_flag_documented():
     exp = load_experiment(ROOT / "experiments" / "table1.toml")
-    assert effects_enabled(exp.base_scene()) == ["sensor", "video", "motion"]
+    assert effects_enabled(exp.base_scene()) == ["sensor", "video"]  # a tripod: no vibration blur
     assert exp.base_scene().video.codec == "h264"
     import argparse
 

@@ -29,7 +29,6 @@ def test_table1_scene_is_the_room_and_the_open_scene_is_kept():
 @pytest.mark.parametrize("override, field", [
     ("rig.distance_m=6.0", "rig.distance_m"),
     ("lighting.panels.0.position_m=[0.0, 0.0, 2.9]", "lighting.panels[0].position_m"),
-    ("marker.position_m=[4.0, 0.0, 0.0]", "marker.position_m"),
 ])
 def test_things_outside_the_room_are_refused(override, field):
     with pytest.raises(ConfigError) as e:

@@ -40,8 +40,9 @@ from mirrorbench.optics.mirror import MirrorModel, points_in_views
 from mirrorbench.transforms import apply_T, inv_T, make_T
 
 DEFAULT_SCENE = Path(__file__).resolve().parents[2] / "scenes" / "table1_indoor.toml"
-#: Far away from the calibration targets (the scene's landing marker is not wanted here).
-MARKER_AWAY = "marker.position_m=[30.0, 30.0, 0.0]"
+#: Under the floor, out of sight (the scene's landing marker is not wanted here); the rig keeps
+#: its place (it is positioned from the marker's x, y), inside the Table 1 room.
+MARKER_AWAY = "marker.position_m=[0.0, 0.0, -5.0]"
 #: A board flat on the floor: plane x = world -y, plane y = world +x (away from the drone), z up.
 R_WORLD_BOARD_FLAT = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
 

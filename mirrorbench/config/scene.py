@@ -283,7 +283,7 @@ def _cross_check(s: Scene) -> None:
 
 
 def _check_room(s: Scene) -> None:
-    """Everything of a closed room lies inside it: lights, marker, the camera."""
+    """The lights and the camera of a closed room lie inside it (a marker outside is hidden)."""
     r = s.room
     (x0, x1), (y0, y1) = ((r.centre_m[0] - r.size_m[0] / 2, r.centre_m[0] + r.size_m[0] / 2),
                           (r.centre_m[1] - r.size_m[1] / 2, r.centre_m[1] + r.size_m[1] / 2))
@@ -293,8 +293,6 @@ def _check_room(s: Scene) -> None:
         if not inside(p.position_m) or not p.position_m[2] < r.height_m:
             raise ConfigError(s.source, f"lighting.panels[{i}].position_m", p.position_m,
                               where + " (a panel on the ceiling sits a little below it)")
-    if not inside(s.marker.position_m):
-        raise ConfigError(s.source, "marker.position_m", s.marker.position_m, where)
     lens = (s.T_world_body() @ s.camera_mount().T_body_cam)[:3, 3]
     if not inside(lens) or not 0 < lens[2] < r.height_m:
         raise ConfigError(s.source, "rig.distance_m", s.rig.distance_m,

@@ -83,6 +83,11 @@ _CLASS_CACHE: dict = {}
 MIN_SOLID_ANGLE_SR = 1e-4
 
 
+def _not(mask):
+    """Logical not of a mask: a Dr.Jit Bool array, or a Python bool (the scalar variant)."""
+    return (not mask) if isinstance(mask, bool) else ~mask
+
+
 def _angle_between(a, b):
     """Angle between unit vectors (numerically robust form)."""
     import drjit as dr
@@ -232,7 +237,7 @@ def _integrator_class():
                 w = w / dist
                 ok = is_panel & (inv_pdf_sa > 0)
                 shadow = si.spawn_ray_to(y)
-                ok &= ~scene.ray_test(shadow, ok)
+                ok &= _not(scene.ray_test(shadow, ok))
                 f = bsdf.eval(ctx, si, si.to_local(w), ok)
                 weight = rads * self.scale * inv_pdf_sa / p_sel
                 result = dr.select(ok, f * weight, result)
@@ -244,7 +249,7 @@ def _integrator_class():
                 frame = mi.Frame3f(n)
                 wo = frame.to_world(wl)
                 ok = is_env & (pdf > 0)
-                ok &= ~scene.ray_test(si.spawn_ray(wo), ok)
+                ok &= _not(scene.ray_test(si.spawn_ray(wo), ok))
                 f = bsdf.eval(ctx, si, si.to_local(wo), ok)
                 weight = lights.env_radiance * self.scale / (pdf * p_sel)
                 result = dr.select(ok, f * weight, result)
@@ -253,7 +258,7 @@ def _integrator_class():
                 is_sun = active & (idx == k)
                 s = mi.Vector3f(*lights.sun_direction)
                 ok = is_sun & (dr.dot(n, s) > 0)
-                ok &= ~scene.ray_test(si.spawn_ray(s), ok)
+                ok &= _not(scene.ray_test(si.spawn_ray(s), ok))
                 f = bsdf.eval(ctx, si, si.to_local(s), ok)
                 result = dr.select(ok, f * (lights.sun_irradiance * self.scale / p_sel), result)
             return result
@@ -274,11 +279,12 @@ def _integrator_class():
                 if depth == 1:
                     valid = si.is_valid()
                 emitter = si.emitter(scene, active & specular)
-                Le = emitter.eval(si, active & specular)
-                L = dr.select(active & specular, L + beta * Le, L)
+                if emitter is not None:  # scalar variant: None where nothing emits
+                    Le = emitter.eval(si, active & specular)
+                    L = dr.select(active & specular, L + beta * Le, L)
                 active &= si.is_valid()
-                if depth == self.max_depth:
-                    break
+                if depth == self.max_depth or (isinstance(active, bool) and not active):
+                    break  # (the second test: the scalar variant's path has ended)
                 bsdf = si.bsdf(ray)
                 smooth = mi.has_flag(bsdf.flags(), mi.BSDFFlags.Smooth)
                 Ld = self._nee(scene, sampler, si, bsdf, ctx, active & smooth)
@@ -294,15 +300,15 @@ def _integrator_class():
                 # the first bounce off a dark floor keeps its share of the pixel, so only what
                 # the later bounces add is rouletted (a plain throughput test kills most paths
                 # off a 0.2-albedo floor that carry a fifth of the light).
-                first = ~specular & ~seen_diffuse
+                first = _not(specular) & _not(seen_diffuse)
                 beta1 = dr.select(first, beta, beta1)
-                seen_diffuse |= ~specular
+                seen_diffuse |= _not(specular)
                 if depth + 1 >= self.rr_depth:
                     q = dr.minimum(dr.max(beta) / dr.maximum(dr.max(beta1), 1e-12), 0.95)
-                    roulette = active & seen_diffuse & ~first & (q < 0.95)
+                    roulette = active & seen_diffuse & _not(first) & (q < 0.95)
                     survive = sampler.next_1d(active) < q
                     beta = dr.select(roulette, beta / dr.maximum(q, 1e-8), beta)
-                    active &= ~roulette | survive
+                    active &= _not(roulette) | survive
             return L, valid, []
 
         def aov_names(self):

@@ -95,7 +95,9 @@ class Renderer:
         self._params = mi.traverse(self._scene)
         self._light_scale = float(scene.lighting.scale)
         self.integrator_name = str(scene.render.integrator)
-        if self.integrator_name == "nee" and not integrator_overrides:
+        # The scalar fallback (no LLVM) traces one ray at a time in Python floats: Mitsuba's own
+        # path tracer there (the same expected image, only slower to converge).
+        if self.integrator_name == "nee" and not integrator_overrides and self.variant != "scalar_rgb":
             from mirrorbench.render.integrator import light_set, make_integrator
 
             self._integrator = make_integrator(light_set(scene), self._spec.max_depth, self._spec.rr_depth,
@@ -282,13 +284,18 @@ def _check_T(T, name: str) -> np.ndarray:
     return T
 
 
-#: spp values whose images do not depend on the Dr.Jit thread count, per sampler (measured:
-#: 1 / 2 / 4 threads, experiments/perf/render_threads.py). The independent sampler: powers of two;
-#: the others: powers of four (other counts give other noise with another thread count).
 def thread_safe_spp(sampler: str, spp: int) -> bool:
-    """True when ``spp`` samples of ``sampler`` give the same image whatever the thread count."""
+    """True when ``spp`` samples of ``sampler`` give the same image whatever Dr.Jit's thread count.
+
+    Measured (1, 2 and 4 threads, experiments/perf/render_threads.py): the independent sampler at
+    powers of two; multijitter (and stratified, orthogonal) at powers of four (1, 4, 16, 64, ...);
+    ldsampler always (it rounds every count up to a power of four). Other counts give other noise
+    with another thread count, the same expected image.
+    """
     n = int(spp)
     pow2 = n >= 1 and (n & (n - 1)) == 0
+    if sampler == "ldsampler":
+        return n >= 1
     if sampler == "independent":
         return pow2
     return pow2 and (n.bit_length() - 1) % 2 == 0
