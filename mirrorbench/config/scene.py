@@ -83,9 +83,16 @@ class MarkerConfig:
 
 @dataclass(frozen=True)
 class FloorConfig:
-    color: list = spec([0.35, 0.35, 0.35], length=3, lo=0.0, hi=1.0, doc="linear diffuse reflectance")
+    """The floor. ``roughness = 1``: Lambertian (Mitsuba ``diffuse``), its effective albedo is
+    ``color``. ``roughness < 1``: ``roughplastic`` (a 1.5-index coating, GGX alpha = roughness,
+    over a diffuse base of ``color``): the coating lets out only ~0.44 of the base's light (1 / n^2
+    and the Fresnel losses), so its directional-hemispherical albedo at normal incidence is
+    ~0.44 x ``color`` (0.13 for 0.30 at alpha 0.8, specular included; measured with Mitsuba's BSDF
+    sampling)."""
+
+    color: list = spec([0.35, 0.35, 0.35], length=3, lo=0.0, hi=1.0, doc="linear diffuse reflectance (base colour)")
     texture: str = spec("none", doc="none, carpet, concrete, grass, or an image path")
-    roughness: float = spec(0.8, lo=0.0, hi=1.0)
+    roughness: float = spec(0.8, lo=0.0, hi=1.0, doc="1: Lambertian; < 1: roughplastic (GGX alpha)")
     size_m: float = spec(40.0, lo=1.0, hi=1000.0)
 
 

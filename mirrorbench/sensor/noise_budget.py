@@ -99,7 +99,6 @@ def _light_points(scene) -> tuple[np.ndarray, bool]:
 def _trace(scene, camera, geom, T_world_cam, T_world_marker, uv, want_lit=True):
     """Classify the chief rays through pixels ``uv`` (N, 2): (kind, lit, mirror, p_world); ``lit``
     is all True unless ``want_lit``."""
-    from mirrorbench.render.scene_builder import INK_REFLECTANCE  # noqa: F401  (documents the classes)
     from mirrorbench.transforms import inv_T
 
     rays = camera.pixel_rays(uv)
