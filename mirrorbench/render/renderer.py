@@ -287,10 +287,11 @@ def _check_T(T, name: str) -> np.ndarray:
 def thread_safe_spp(sampler: str, spp: int) -> bool:
     """True when ``spp`` samples of ``sampler`` give the same image whatever Dr.Jit's thread count.
 
-    Measured (1, 2 and 4 threads, experiments/perf/render_threads.py): the independent sampler at
-    powers of two; multijitter (and stratified, orthogonal) at powers of four (1, 4, 16, 64, ...);
-    ldsampler always (it rounds every count up to a power of four). Other counts give other noise
-    with another thread count, the same expected image.
+    Measured (1, 2 and 4 threads, experiments/perf/render_threads.py, 240x180 and 96x72):
+    independent: the same at 1-64 spp except 3, 6, 48 -> powers of two; multijitter: the same at
+    1, 2, 4, 8, 16, 64, not at 3, 9, 24, 25, 32, 36, 48, 49, 100 -> powers of four (the counts
+    that held in every run); ldsampler: always (it rounds every count up to a power of four).
+    Other counts give other noise with another thread count, the same expected image.
     """
     n = int(spp)
     pow2 = n >= 1 and (n & (n - 1)) == 0

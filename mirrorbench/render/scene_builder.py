@@ -21,8 +21,13 @@ the scene is loaded once:
   backing is widened instead). At the mirror's oblique incidence the paraxial plane is only an
   approximation: the main top-view image of a glass mirror is displaced from the ground truth by
   ~1 px per mm of glass at full resolution; the ground truth is exact for aluminium.
-- indoor ``panel_i``: area emitters facing down; outdoor ``sun``: a ``directional`` emitter;
-  ``environment``: a ``constant`` emitter (``ambient``, plus ``sky_radiance`` outdoors).
+- indoor ``panels``: one mesh of area emitters facing down; outdoor ``sun``: a ``directional``
+  emitter; ``environment``: a ``constant`` emitter (``ambient``, plus ``sky_radiance`` outdoors).
+  (The default integrator, :mod:`mirrorbench.render.integrator`, samples these lights itself
+  from the scene config; Mitsuba's emitters give their emission where a path hits them.)
+- ``room`` enabled: ``wall_x0``, ``wall_x1``, ``wall_y0``, ``wall_y1`` and ``ceiling``, diffuse
+  rectangles facing into the room (reflectances ``room.wall_reflectance`` /
+  ``room.ceiling_reflectance``).
 - ``box_i``: distractor cubes (diffuse), ``plane_<name>``: extra textured rectangles.
 """
 
