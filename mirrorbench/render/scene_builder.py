@@ -21,8 +21,13 @@ the scene is loaded once:
   backing is widened instead). At the mirror's oblique incidence the paraxial plane is only an
   approximation: the main top-view image of a glass mirror is displaced from the ground truth by
   ~1 px per mm of glass at full resolution; the ground truth is exact for aluminium.
-- indoor ``panel_i``: area emitters facing down; outdoor ``sun``: a ``directional`` emitter;
-  ``environment``: a ``constant`` emitter (``ambient``, plus ``sky_radiance`` outdoors).
+- indoor ``panels``: one mesh of area emitters facing down; outdoor ``sun``: a ``directional``
+  emitter; ``environment``: a ``constant`` emitter (``ambient``, plus ``sky_radiance`` outdoors).
+  (The default integrator, :mod:`mirrorbench.render.integrator`, samples these lights itself
+  from the scene config; Mitsuba's emitters give their emission where a path hits them.)
+- ``room`` enabled: ``wall_x0``, ``wall_x1``, ``wall_y0``, ``wall_y1`` and ``ceiling``, diffuse
+  rectangles facing into the room (reflectances ``room.wall_reflectance`` /
+  ``room.ceiling_reflectance``).
 - ``box_i``: distractor cubes (diffuse), ``plane_<name>``: extra textured rectangles.
 """
 
@@ -253,6 +258,33 @@ def _floor(scene) -> dict:
     return {"type": "rectangle", "to_world": _xf(_rect_T(np.eye(4), f.size_m / 2, f.size_m / 2)), "bsdf": bsdf}
 
 
+def _diffuse(reflectance) -> dict:
+    return {"type": "diffuse", "reflectance": {"type": "rgb", "value": reflectance}}
+
+
+def _room(room) -> dict:
+    """The room's inner faces: ``wall_x0``/``wall_x1``/``wall_y0``/``wall_y1`` (normals into the
+    room) and ``ceiling`` (normal down), diffuse rectangles."""
+    (x0, x1), (y0, y1) = ((room.centre_m[0] - room.size_m[0] / 2, room.centre_m[0] + room.size_m[0] / 2),
+                          (room.centre_m[1] - room.size_m[1] / 2, room.centre_m[1] + room.size_m[1] / 2))
+    h, cx, cy = room.height_m, room.centre_m[0], room.centre_m[1]
+    ex, ey, ez = np.eye(3)
+    faces = {  # name: (centre, u axis, v axis, normal, half u, half v); u x v = normal
+        "wall_x0": ([x0, cy, h / 2], ey, ez, ex, room.size_m[1] / 2, h / 2),
+        "wall_x1": ([x1, cy, h / 2], ez, ey, -ex, h / 2, room.size_m[1] / 2),
+        "wall_y0": ([cx, y0, h / 2], ez, ex, ey, h / 2, room.size_m[0] / 2),
+        "wall_y1": ([cx, y1, h / 2], ex, ez, -ey, room.size_m[0] / 2, h / 2),
+        "ceiling": ([cx, cy, h], ey, ex, -ez, room.size_m[1] / 2, room.size_m[0] / 2),
+    }
+    out = {}
+    for name, (c, u, v, n, hu, hv) in faces.items():
+        assert np.allclose(np.cross(u, v), n)
+        T = make_T(np.stack([u, v, n], axis=1), c) @ np.diag([hu, hv, 1.0, 1.0])
+        refl = room.ceiling_reflectance if name == "ceiling" else room.wall_reflectance
+        out[name] = {"type": "rectangle", "to_world": _xf(T), "bsdf": _diffuse(float(refl))}
+    return out
+
+
 def _box(d) -> dict:
     sx, sy, sz = d.size_m
     T = make_T(rot_z(math.radians(d.yaw_deg)), [d.position_m[0], d.position_m[1], d.position_m[2] + sz / 2])
@@ -323,6 +355,11 @@ def build_scene_dict(scene, camera, geom, T_world_cam: np.ndarray, T_world_marke
     if env > 0:
         d["environment"] = {"type": "constant", "radiance": {"type": "rgb", "value": env * s}}
         spec.emitters["environment.radiance.value"] = env
+
+    # ---- room (walls and ceiling)
+    room = getattr(scene, "room", None)
+    if room is not None and room.enabled:
+        d.update(_room(room))
 
     # ---- distractors
     for i, b in enumerate(scene.distractors):
