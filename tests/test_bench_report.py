@@ -6,7 +6,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from mirrorbench.bench import report, scoring
+from mirrorbench.bench import analysis, scoring
 
 
 def test_max_range_is_the_midpoint_of_last_success_and_first_failure():
@@ -18,7 +18,7 @@ def test_max_range_is_the_midpoint_of_last_success_and_first_failure():
     # a never-failing group and a never-recognised one
     rows += [{"marker.side_m": 0.525, "detector": "opencv", "rig.distance_m": x, "detection_rate": 1.0} for x in d]
     rows += [{"marker.side_m": 0.525, "detector": "opencv+cra", "rig.distance_m": x, "detection_rate": 0.0} for x in d]
-    r = report.max_range(pd.DataFrame(rows), threshold=0.5).set_index(["marker.side_m", "detector"])
+    r = analysis.max_range(pd.DataFrame(rows), threshold=0.5).set_index(["marker.side_m", "detector"])
     a = r.loc[(0.25, "opencv")]
     assert (a.last_recognised_m, a.first_failed_m, a.max_distance_m, a.uncertainty_m) == (8.0, 10.0, 9.0, 1.0)
     b = r.loc[(0.25, "opencv+cra")]
@@ -48,7 +48,7 @@ def test_spp_convergence_finds_the_lowest_matching_spp():
             16: 0.5 + 0.1 * rng.standard_normal(20), 64: 0.5 + 0.1 * rng.standard_normal(20),
             256: 0.5 + 0.1 * rng.standard_normal(20)}
     frames, pts = _spp_tables(rates, rmse)
-    tab, conv = report.spp_convergence(frames, pts, 256)
+    tab, conv = analysis.spp_convergence(frames, pts, 256)
     assert conv == 16
     ok = tab.set_index("spp")
     assert not ok.loc[1, "rate_ok"] and not ok.loc[4, "rmse_ok"] and ok.loc[16, "rate_ok"] and ok.loc[16, "rmse_ok"]

@@ -10,7 +10,7 @@ import pandas as pd
 import pytest
 
 from mirrorbench.bench.experiment import CLEAN_OVERRIDES, experiment_from_dict, load_experiment, point_scene
-from mirrorbench.bench.realism import drop_off
+from mirrorbench.bench.analysis import drop_off
 from mirrorbench.bench.runner import dataset_key, effects_enabled
 from mirrorbench.config import load_scene
 from mirrorbench.errors import ConfigError

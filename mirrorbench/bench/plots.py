@@ -129,3 +129,60 @@ def geometry_search(grid, distances_cm, path: Path, nominal: dict):
                  f"(camera {nominal['height_m']*100:g} cm above the floor)", fontsize=9)
     fig.colorbar(im, ax=ax, label="fraction of distances seen")
     return _save(fig, path)
+
+
+def detection_plots(pts, info, out, x_col, x_label, x_scale, reference_eff=None, reference_rate=None):
+    """``detection_rate.png`` and ``effective_rate.png`` in ``out`` (optionally with reference
+    series, e.g. the paper's); returns the paths."""
+    files = []
+    loc = "lower left" if reference_eff or reference_rate else "best"
+    files.append(rate_vs(pts, x_col, x_label, out / "detection_rate.png", x_scale=x_scale,
+                         reference=reference_rate, ylim=(-0.03, 1.03), legend_loc=loc,
+                         title="Detection rate (frames with a correct detection / visible frames), 95 % Wilson CI"))
+    files.append(rate_vs(pts, x_col, x_label, out / "effective_rate.png", y="effective_rate_fps",
+                         y_label="effective recognition rate (successful detections / s)",
+                         x_scale=x_scale, reference=reference_eff, ci=False, legend_loc=loc,
+                         title="Effective recognition rate (this machine)"))
+    return files
+
+
+VARIANT_COLOURS = ("k", "tab:purple", "tab:red", "tab:orange", "tab:brown", "tab:gray", "tab:olive",
+                   "tab:green", "tab:cyan", "tab:blue", "tab:pink")
+
+
+def realism_rates(long, path: Path, variants, detectors):
+    """Detection rate vs distance, one panel per detector, one line per variant."""
+    from mirrorbench.bench.markdown import METHOD_ROWS
+
+    plt = _plt()
+    fig, axes = plt.subplots(1, len(detectors), figsize=(6.0 * len(detectors), 5.0), sharey=True, squeeze=False)
+    for ax, det in zip(axes[0], detectors):
+        for k, v in enumerate(variants):
+            g = long[(long["variant"] == v) & (long["detector"] == det)].sort_values("distance_cm")
+            style = "o-" if v in ("clean", "all") else ".--"
+            ax.plot(g["distance_cm"], g["detection_rate"], style, color=VARIANT_COLOURS[k % len(VARIANT_COLOURS)],
+                    lw=2.2 if v in ("clean", "all") else 1.2, label=v)
+        ax.set_title(METHOD_ROWS.get(det, det))
+        ax.set_xlabel("horizontal distance (cm)")
+        ax.set_ylim(-0.03, 1.03)
+        ax.grid(alpha=0.3)
+    axes[0][0].set_ylabel("detection rate (strict corners)")
+    handles, labels = axes[0][0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", fontsize=8, ncol=min(6, len(labels)), frameon=False)
+    fig.tight_layout(rect=(0, 0.1, 1, 1))
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def realism_gain(gain, path: Path):
+    """CRA's gain in mean detection rate per variant (bar chart)."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(7.5, 3.6))
+    ax.bar(gain["variant"], gain["cra_gain"], color="tab:blue")
+    ax.axhline(0, color="k", lw=0.8)
+    ax.set_ylabel("CRA gain in mean detection rate")
+    ax.set_title("OpenCV + CRA minus OpenCV, mean over the visible distances")
+    ax.tick_params(axis="x", rotation=30)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

@@ -1,7 +1,7 @@
 """The realism-ablation report (``report = "realism"``, ``experiments/realism.toml``).
 
 Reads only the tables a run wrote (``run.json``, ``frames.parquet``, ``detections.parquet`` and the
-per point x detector summary of :func:`mirrorbench.bench.report.point_summary`) and writes:
+per point x detector summary of :func:`mirrorbench.bench.results.point_summary`) and writes:
 
 - ``realism.csv``: detection rate per variant x detector (rows) and distance (columns, cm), plus
   the mean over the distances where the marker is visible;
@@ -29,160 +29,14 @@ from pathlib import Path
 
 import numpy as np
 
-#: A variant has dropped off at the first distance whose rate is < this fraction of its best.
-DROP_THRESHOLD = 0.5
-X_COL = "rig.distance_m"
-VARIANT_COLOURS = ("k", "tab:purple", "tab:red", "tab:orange", "tab:brown", "tab:gray", "tab:olive",
-                   "tab:green", "tab:cyan", "tab:blue", "tab:pink")
+from mirrorbench.bench import plots
+from mirrorbench.bench.analysis import DROP_THRESHOLD, X_COL, drop_off, realism_tables
+from mirrorbench.bench.markdown import METHOD_ROWS, fmt, md_table, setup_lines
+from mirrorbench.bench.paper import PAPER_DISTANCES_CM, PAPER_TABLE1
 
 
-def _labels():
-    from mirrorbench.bench.report import METHOD_ROWS
-
-    return METHOD_ROWS
-
-
-def realism_tables(info, frames, dets, pts):
-    """(long table, wide rate table, false-positive table, CRA-gain table) as DataFrames."""
-    import pandas as pd
-
-    variants = list(info["experiment"].get("variants") or {}) or sorted(pts["variant"].unique())
-    pts = pts.copy()
-    pts["distance_cm"] = (pts[X_COL] * 100).round().astype(int)
-    long = pts[["variant", "distance_cm", "detector", "n_frames", "n_visible", "detection_rate", "rate_ci_lo",
-                "rate_ci_hi", "found_rate", "fp_rate", "fp_per_frame", "corner_rmse_px", "processing_fps"]]
-    long = long.assign(_v=long["variant"].map({v: i for i, v in enumerate(variants)}))
-    long = long.sort_values(["_v", "detector", "distance_cm"]).drop(columns="_v").reset_index(drop=True)
-
-    rows = []
-    for (v, det), g in long.groupby(["variant", "detector"], sort=False):
-        rec = {"variant": v, "detector": det}
-        for _, r in g.iterrows():
-            rec[f"{int(r['distance_cm'])}cm"] = r["detection_rate"]
-        rec["mean_visible"] = float(np.nanmean(g["detection_rate"])) if g["detection_rate"].notna().any() else math.nan
-        rec["drop_off_cm"] = drop_off(g["distance_cm"].to_numpy(), g["detection_rate"].to_numpy())
-        rows.append(rec)
-    wide = pd.DataFrame(rows)
-
-    # false positives: the frame table has one n_false_frame per frame x detector
-    per_frame = frames.groupby(["variant", "point", "frame", "detector"], sort=False)["n_false_frame"].first()
-    fp = per_frame.reset_index().groupby(["variant", "detector"], sort=False).agg(
-        n_frames=("n_false_frame", "size"), n_false=("n_false_frame", "sum"),
-        fp_rate=("n_false_frame", lambda s: float((s > 0).mean())),
-        fp_per_frame=("n_false_frame", "mean")).reset_index()
-    if len(dets) and "false_positive" in dets:
-        by_m = dets[dets["false_positive"]].groupby(["variant", "detector", "method"]).size().unstack(fill_value=0)
-        for m in ("opencv", "cra"):
-            col = by_m[m] if m in by_m.columns else 0
-            fp = fp.merge(pd.DataFrame({f"n_false_{m}": col}).reset_index() if m in by_m.columns else
-                          fp[["variant", "detector"]].assign(**{f"n_false_{m}": 0}),
-                          on=["variant", "detector"], how="left")
-            fp[f"n_false_{m}"] = fp[f"n_false_{m}"].fillna(0).astype(int)
-    else:
-        fp["n_false_opencv"] = 0
-        fp["n_false_cra"] = 0
-    # Which false detections are the marker itself (its outer/inner ID decoded, corners out of
-    # tolerance) and which are something else (another ID, or an ID-less CRA quad).
-    mk = info.get("scene", {}).get("marker", {})
-    ids = {int(mk.get("outer_id", -2)), int(mk.get("inner_id", -2))}
-    if len(dets) and "false_positive" in dets:
-        f = dets[dets["false_positive"]]
-        own = f[f["id"].isin(ids)].groupby(["variant", "detector"]).size().rename("n_false_marker_id")
-        fp = fp.merge(own.reset_index(), on=["variant", "detector"], how="left")
-        fp["n_false_marker_id"] = fp["n_false_marker_id"].fillna(0).astype(int)
-    else:
-        fp["n_false_marker_id"] = 0
-    fp["n_false_other"] = fp["n_false"].astype(int) - fp["n_false_marker_id"]
-    # CRA's chances: frames where OpenCV alone returned nothing (the fused detector then runs CRA)
-    if "opencv" in set(frames["detector"]):
-        none = (frames[frames["detector"] == "opencv"].groupby(["variant", "point", "frame"])["n_dets_frame"]
-                .first() == 0).groupby("variant").sum().rename("n_frames_opencv_none")
-        fp = fp.merge(none.reset_index(), on="variant", how="left")
-    n_cra = (dets[dets["method"] == "cra"].groupby(["variant", "detector"]).size().rename("n_cra_detections")
-             if len(dets) else None)
-    if n_cra is not None and len(n_cra):
-        fp = fp.merge(n_cra.reset_index(), on=["variant", "detector"], how="left")
-    else:
-        fp["n_cra_detections"] = 0
-    fp["n_cra_detections"] = fp["n_cra_detections"].fillna(0).astype(int)
-
-    gain = []
-    for v in variants:
-        a = wide[(wide["variant"] == v) & (wide["detector"] == "opencv+cra")]
-        b = wide[(wide["variant"] == v) & (wide["detector"] == "opencv")]
-        if len(a) and len(b):
-            ga = long[(long["variant"] == v) & (long["detector"] == "opencv+cra")].set_index("distance_cm")
-            gb = long[(long["variant"] == v) & (long["detector"] == "opencv")].set_index("distance_cm")
-            d = ga["detection_rate"] - gb["detection_rate"]
-            gain.append({"variant": v, "mean_rate_opencv_cra": float(a["mean_visible"].iloc[0]),
-                         "mean_rate_opencv": float(b["mean_visible"].iloc[0]),
-                         "cra_gain": float(a["mean_visible"].iloc[0] - b["mean_visible"].iloc[0]),
-                         "cra_gain_max": float(d.max()) if d.notna().any() else math.nan,
-                         "cra_gain_max_at_cm": int(d.idxmax()) if d.notna().any() else -1})
-    return long, wide, fp, pd.DataFrame(gain)
-
-
-def drop_off(distances_cm, rates) -> float:
-    """First distance (cm) from which on every rate is < DROP_THRESHOLD x the best; NaN if none."""
-    d = np.asarray(distances_cm, float)
-    r = np.asarray(rates, float)
-    order = np.argsort(d)
-    d, r = d[order], r[order]
-    ok = np.isfinite(r)
-    if not ok.any():
-        return math.nan
-    best = np.nanmax(r)
-    low = ~ok | (r < DROP_THRESHOLD * best)
-    for i in range(len(d)):
-        if low[i:].all() and ok[i:].any():
-            return float(d[i])
-    return math.nan
-
-
-def plot_rates(long, path: Path, variants, detectors):
-    """Detection rate vs distance, one panel per detector, one line per variant."""
-    from mirrorbench.bench.plots import _plt
-
-    plt = _plt()
-    fig, axes = plt.subplots(1, len(detectors), figsize=(6.0 * len(detectors), 5.0), sharey=True, squeeze=False)
-    for ax, det in zip(axes[0], detectors):
-        for k, v in enumerate(variants):
-            g = long[(long["variant"] == v) & (long["detector"] == det)].sort_values("distance_cm")
-            style = "o-" if v in ("clean", "all") else ".--"
-            ax.plot(g["distance_cm"], g["detection_rate"], style, color=VARIANT_COLOURS[k % len(VARIANT_COLOURS)],
-                    lw=2.2 if v in ("clean", "all") else 1.2, label=v)
-        ax.set_title(_labels().get(det, det))
-        ax.set_xlabel("horizontal distance (cm)")
-        ax.set_ylim(-0.03, 1.03)
-        ax.grid(alpha=0.3)
-    axes[0][0].set_ylabel("detection rate (strict corners)")
-    handles, labels = axes[0][0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="lower center", fontsize=8, ncol=min(6, len(labels)), frameon=False)
-    fig.tight_layout(rect=(0, 0.1, 1, 1))
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-
-
-def plot_gain(gain, path: Path):
-    """CRA's gain in mean detection rate per variant (bar chart)."""
-    from mirrorbench.bench.plots import _plt
-
-    plt = _plt()
-    fig, ax = plt.subplots(figsize=(7.5, 3.6))
-    ax.bar(gain["variant"], gain["cra_gain"], color="tab:blue")
-    ax.axhline(0, color="k", lw=0.8)
-    ax.set_ylabel("CRA gain in mean detection rate")
-    ax.set_title("OpenCV + CRA minus OpenCV, mean over the visible distances")
-    ax.tick_params(axis="x", rotation=30)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-
-
-def write_realism(info, frames, poses, dets, pts, out: Path) -> str:
+def write(info, frames, poses, dets, pts, out: Path) -> str:
     """Write the realism tables and plots into ``out``; returns the README text."""
-    from mirrorbench.bench.report import PAPER_DISTANCES_CM, PAPER_TABLE1, _fmt, _md_table, _setup_lines
-
     if "variant" not in pts.columns or X_COL not in pts.columns:
         from mirrorbench.errors import InputError
 
@@ -194,12 +48,11 @@ def write_realism(info, frames, poses, dets, pts, out: Path) -> str:
     wide.to_csv(out / "realism.csv", index=False, float_format="%.4g")
     fp.to_csv(out / "false_positives.csv", index=False, float_format="%.4g")
     gain.to_csv(out / "cra_gain.csv", index=False, float_format="%.4g")
-    plot_rates(long, out / "realism_detection_rate.png", variants, detectors)
+    plots.realism_rates(long, out / "realism_detection_rate.png", variants, detectors)
     if len(gain):
-        plot_gain(gain, out / "realism_cra_gain.png")
+        plots.realism_gain(gain, out / "realism_cra_gain.png")
     crops = contact_sheet(info, variants, out / "realism_crops.png")
-    text = _readme(info, long, wide, fp, gain, variants, detectors, PAPER_DISTANCES_CM, PAPER_TABLE1,
-                   _fmt, _md_table, _setup_lines)
+    text = _readme(info, long, wide, fp, gain, variants, detectors, PAPER_DISTANCES_CM, PAPER_TABLE1)
     if crops:
         text = text.replace("![detection rate by variant](realism_detection_rate.png)\n",
                             "![detection rate by variant](realism_detection_rate.png)\n\n"
@@ -322,20 +175,20 @@ def _override_text(ov: dict) -> str:
     return "; ".join(parts)
 
 
-def _readme(info, long, wide, fp, gain, variants, detectors, paper_d, paper, _fmt, _md_table, _setup_lines):
+def _readme(info, long, wide, fp, gain, variants, detectors, paper_d, paper):
     e = info["experiment"]
-    labels = _labels()
+    labels = METHOD_ROWS
     dists = sorted(long["distance_cm"].unique())
     lines = ["# Realism ablation: which effect moves the Table 1 curve", "",
              "The Table 1 rig (camera 150 cm up, 25 cm nested marker flat on the floor) rendered with a clean "
              "baseline and each realism effect switched on ALONE, then ALL TOGETHER. Every variant has the same "
              "poses and seeds; only its effect differs.", "", "## Setup", ""]
-    lines += _setup_lines(info)
+    lines += setup_lines(info)
     lines += [f"- Variants (scene overrides on top of the experiment's `[scene_overrides]`, which set the clean "
               f"baseline: pinhole, sensor off, lossless, no blur); the settings' sources are in "
               f"`{os.path.normpath(info.get('experiment_file', ''))}` next to each variant and in "
               "`mirrorbench/sensor/config.py`:", ""]
-    lines.append(_md_table(["variant", "overrides"], [[f"`{v}`", _override_text(e["variants"].get(v))]
+    lines.append(md_table(["variant", "overrides"], [[f"`{v}`", _override_text(e["variants"].get(v))]
                                                      for v in variants]))
     lines += [""] + _settings_lines(info, variants) + ["", "A frame is a *success* when a marker (outer or inner) is detected with all four corners within "
               "max(2 px, 5 % of its side) of the ground truth; the detection rate is successes / frames in which "
@@ -350,23 +203,23 @@ def _readme(info, long, wide, fp, gain, variants, detectors, paper_d, paper, _fm
             if not len(w):
                 continue
             w = w.iloc[0]
-            rows.append([f"`{v}`"] + [_fmt(w.get(f"{d}cm")) for d in dists] + [_fmt(w["mean_visible"]),
+            rows.append([f"`{v}`"] + [fmt(w.get(f"{d}cm")) for d in dists] + [fmt(w["mean_visible"]),
                         _drop_text(w, short=True)])
-        lines.append(_md_table(["variant"] + [f"{d} cm" for d in dists] + ["mean", "drop-off"], rows))
+        lines.append(md_table(["variant"] + [f"{d} cm" for d in dists] + ["mean", "drop-off"], rows))
         lines.append("")
     lines += ["![detection rate by variant](realism_detection_rate.png)", ""]
 
     if len(gain):
-        lines += ["## CRA gain", "", _md_table(
+        lines += ["## CRA gain", "", md_table(
             ["variant", "OpenCV + CRA mean", "OpenCV mean", "CRA gain", "largest gain (at)"],
-            [[f"`{r.variant}`", _fmt(r.mean_rate_opencv_cra), _fmt(r.mean_rate_opencv), f"{r.cra_gain:+.3f}",
+            [[f"`{r.variant}`", fmt(r.mean_rate_opencv_cra), fmt(r.mean_rate_opencv), f"{r.cra_gain:+.3f}",
               f"{r.cra_gain_max:+.2f} ({r.cra_gain_max_at_cm} cm)" if math.isfinite(r.cra_gain_max) else "–"]
              for r in gain.itertuples()]), "", "![CRA gain](realism_cra_gain.png)", ""]
 
     lines += ["## False positives", "",
               "Frames with at least one false detection (`fp_rate`) and false detections per frame, over all "
               "distances; the last columns split the false detections by the method that produced them.", ""]
-    lines.append(_md_table(["variant", "detector", "frames", "fp_rate", "false / frame", "by OpenCV", "by CRA",
+    lines.append(md_table(["variant", "detector", "frames", "fp_rate", "false / frame", "by OpenCV", "by CRA",
                             "the marker's own ID", "anything else"],
                            [[f"`{r.variant}`", labels.get(r.detector, r.detector), int(r.n_frames),
                              f"{r.fp_rate:.3f}", f"{r.fp_per_frame:.3f}", int(r.n_false_opencv), int(r.n_false_cra),
@@ -509,3 +362,5 @@ def _drop_text(w, short: bool = False) -> str:
 
 def _f(v):
     return "–" if v is None or (isinstance(v, float) and not math.isfinite(v)) else f"{v:.2f}"
+
+

@@ -1,0 +1,83 @@
+"""The pose-accuracy report (``report = "pose_accuracy"``): pose errors per detector, view and
+solver (``pose_summary.csv`` and plots)."""
+
+from __future__ import annotations
+
+from mirrorbench.bench import plots, scoring
+from mirrorbench.bench.analysis import pose_summary
+from mirrorbench.bench.markdown import METHOD_ROWS, fmt, md_table, mismatch, setup_lines, sig
+from mirrorbench.bench.results import sweep_x_col
+
+
+def write(info, frames, poses, dets, pts, out):
+    x = sweep_x_col(info)
+    summ = pose_summary(info, poses)
+    L = [f"# Pose accuracy: {info['experiment']['name']}", "", "## Setup", ""] + setup_lines(info) + [""]
+    L += ["Each correct detection is solved by every solver; errors are against the exact ground truth of the "
+          "REAL marker in the REAL camera (mirror-view detections go through the mirror virtual->real "
+          "conversion). `err_t_cm`: translation error (cm); `err_rot_deg`: rotation error (deg); `*_body_*`: "
+          "the same in the body frame (with the evaluator's camera->body extrinsic); a *flip* is a rotation "
+          f"error above {scoring.FLIP_ROT_DEG:g} deg (planar ambiguity). The `gt` detector feeds the exact "
+          "corner pixels: its error is the solver + model (mirror conversion, calibration) part alone; the "
+          "difference to a real detector is the detection part.", ""]
+    if summ.empty:
+        L += ["No correct detection: no pose to score.", ""]
+        return "\n".join(L)
+    summ.to_csv(out / "pose_summary.csv", index=False, float_format="%.6g")
+    xs = 100.0 if x == "rig.distance_m" else 1.0
+    xl = "horizontal distance (cm)" if x == "rig.distance_m" else x
+    for det in summ["detector"].unique():
+        s = summ[summ.detector == det]
+        for metric, yl in (("err_t_cm", "translation error (cm)"), ("err_rot_deg", "rotation error (deg)")):
+            f = f"pose_{metric}_{det.replace('+', '_')}.png"
+            plots.pose_error_vs(s, x if x in s.columns else "point", xl, out / f, metric, yl, xs,
+                                title=f"{METHOD_ROWS.get(det, det)} corners: median, 25-75 % band")
+            L += [f"![{metric} {det}]({f})", ""]
+    L += ["## Median errors by view and solver", ""]
+    for det in summ["detector"].unique():
+        s = summ[summ.detector == det]
+        agg = s.groupby(["view", "solver"]).agg(n=("n", "sum"), t=("err_t_cm_median", "median"),
+                                                 r=("err_rot_deg_median", "median"),
+                                                 tb=("err_t_body_cm_median", "median"),
+                                                 flips=("flip_rate", "mean"),
+                                                 ms=("solve_time_ms_median", "median")).reset_index()
+        L += [f"### {METHOD_ROWS.get(det, det)}", "",
+              md_table(["view", "solver", "n", "median err_t (cm)", "median err_rot (deg)",
+                         "median body err_t (cm)", "flip rate", "solve (ms)"],
+                        [[r.view, r.solver, r.n, sig(r.t), sig(r.r), sig(r.tb), fmt(r.flips, 2),
+                          sig(r.ms)] for r in agg.itertuples()]), ""]
+    gt = summ[(summ.detector == "gt") & (summ.view == "mirror")]
+    if len(gt):
+        per = gt.groupby("solver").agg(t=("err_t_cm_p90", "max"), r=("err_rot_deg_p90", "max")).reset_index()
+        L += ["## The mirror conversion", "",
+              "With exact corners, the top-view pose (the virtual marker solved, then reflected to the real one; "
+              "`householder`: D T G with the mirror's reflection, `@paper`: the paper's virtual camera, Eqs. 1-10) "
+              "carries only the conversion's own error plus the solver's numerical error (and, in mismatch mode, "
+              "the calibration error). Worst 90th percentile over distances: " +
+              "; ".join(f"{r.solver}{'' if '@' in r.solver else ' (householder)'}: {r.t:.3g} cm, {r.r:.3g} deg"
+                        for r in per.itertuples()) + ".", ""]
+    dets_real = [d for d in summ["detector"].unique() if d != "gt"]
+    if "gt" in set(summ["detector"]) and dets_real:
+        prim = info["experiment"]["solvers"][0]
+        rows = []
+        for det in dets_real:
+            for view in ("forward", "mirror"):
+                g0 = summ[(summ.detector == "gt") & (summ.view == view) & (summ.solver == prim)]
+                g1 = summ[(summ.detector == det) & (summ.view == view) & (summ.solver == prim)]
+                if len(g0) and len(g1):
+                    t0, t1 = g0["err_t_cm_median"].median(), g1["err_t_cm_median"].median()
+                    r0, r1 = g0["err_rot_deg_median"].median(), g1["err_rot_deg_median"].median()
+                    rows.append([METHOD_ROWS.get(det, det), view, sig(t0), sig(t1), sig(r0), sig(r1)])
+        if rows:
+            L += ["## Calibration vs detection", "",
+                  f"Median over distances of the per-distance median error ({prim}): with exact corners (`gt`: "
+                  "solver + model/calibration only) and with the detector's corners (everything). "
+                  + ("The evaluator's model is exact here, so the `gt` column is numerical noise."
+                     if not mismatch(info) else "The evaluator's model is perturbed (see Setup): the `gt` column "
+                     "is the calibration part of the error."), "",
+                  md_table(["detector", "view", "err_t gt (cm)", "err_t detector (cm)", "err_rot gt (deg)",
+                             "err_rot detector (deg)"], rows), ""]
+    L += ["Files: `pose_summary.csv`, `poses.parquet` (one row per detection x solver), `points.csv`.", ""]
+    return "\n".join(L)
+
+

@@ -1,0 +1,57 @@
+"""Load an experiment's result tables (``run.json``, ``frames.parquet``, ``poses.parquet``,
+``detections.parquet``) and the per point x detector summary every report starts from."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from mirrorbench.bench import scoring
+from mirrorbench.errors import InputError
+
+
+def load_results(out_dir):
+    """(run_info, frames, poses, detections) DataFrames from a results directory."""
+    import pandas as pd
+
+    d = Path(out_dir)
+    if not (d / "run.json").is_file() or not (d / "frames.parquet").is_file():
+        raise InputError(f"{d} holds no experiment results (run.json and frames.parquet expected); "
+                         "run `mirrorbench run EXPERIMENT.toml` first")
+    try:
+        info = json.loads((d / "run.json").read_text())
+        frames = pd.read_parquet(d / "frames.parquet")
+        poses = pd.read_parquet(d / "poses.parquet") if (d / "poses.parquet").is_file() else pd.DataFrame()
+        dets = pd.read_parquet(d / "detections.parquet") if (d / "detections.parquet").is_file() else pd.DataFrame()
+    except Exception as e:  # corrupt file
+        raise InputError(f"{d}: cannot read the result tables ({e})") from None
+    return info, frames, poses, dets
+
+
+def point_summary(info, frames):
+    """Per point x detector summary (scoring.aggregate_points) with the sweep values as columns."""
+    import pandas as pd
+
+    pts = scoring.aggregate_points(frames, ("point",))
+    pdf = pd.DataFrame([{"point": i, **p} for i, p in enumerate(info["points"])])
+    return pdf.merge(pts, on="point", how="right")
+
+
+def sweep_x_col(info):
+    keys = info.get("sweep_keys") or []
+    for k in ("rig.distance_m",):
+        if k in keys:
+            return k
+    return keys[0] if keys else "point"
+
+
+def scene_from_info(info):
+    from mirrorbench.config.scene import load_scene, scene_from_dict
+
+    sf = info.get("scene_file")
+    try:
+        return scene_from_dict(info["scene"], sf or "<dict>")
+    except Exception:
+        return load_scene(sf)
+
+
