@@ -1,4 +1,5 @@
-"""Report analyses on hand-built summaries: maximum range with its uncertainty, spp convergence."""
+"""Report analyses on hand-built data: paired tests (McNemar, Newcombe, Wilcoxon/bootstrap), the range
+limit (logistic fit + bootstrap), paired summaries over sweep points."""
 
 import math
 
@@ -6,49 +7,154 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from mirrorbench.bench import analysis, scoring
+from mirrorbench.bench import analysis
 
 
-def test_max_range_is_the_midpoint_of_last_success_and_first_failure():
-    d = [4.0, 6.0, 8.0, 10.0, 12.0, 14.0]
+# ----------------------------------------------------------------------------- paired detection
+def test_mcnemar_exact_is_the_two_sided_binomial_tail():
+    # 1 vs 9 discordant pairs: p = 2 * (C(10,0) + C(10,1)) / 2^10, by hand
+    assert analysis.mcnemar_exact(1, 9) == pytest.approx(2 * (1 + 10) / 1024)
+    assert analysis.mcnemar_exact(9, 1) == pytest.approx(2 * (1 + 10) / 1024)
+    assert analysis.mcnemar_exact(5, 5) == 1.0
+    assert analysis.mcnemar_exact(0, 0) == 1.0
+    assert analysis.mcnemar_exact(0, 6) == pytest.approx(2 / 64)
+
+
+def test_paired_detection_counts_and_difference():
+    a = np.array([1, 1, 1, 0, 0, 1, 1, 0], bool)
+    b = np.array([1, 0, 1, 0, 1, 1, 0, 0], bool)
+    r = analysis.paired_detection(a, b)
+    assert (r["n11"], r["n10"], r["n01"], r["n00"]) == (3, 2, 1, 2)
+    assert r["rate_a"] == 5 / 8 and r["rate_b"] == 4 / 8 and r["diff"] == pytest.approx(1 / 8)
+    assert r["diff_lo"] < r["diff"] < r["diff_hi"]
+    assert r["p_mcnemar"] == pytest.approx(1.0)   # 2 vs 1 discordant: p = 2 * 4/8 capped at 1
+    with pytest.raises(ValueError):
+        analysis.paired_detection(a, b[:-1])
+
+
+@pytest.mark.parametrize("pa, pb_other, rho", [(0.85, 0.80, 0.5), (0.5, 0.5, 0.8), (0.95, 0.6, 0.3)])
+def test_newcombe_paired_interval_covers_the_true_difference_95_percent(pa, pb_other, rho):
+    """Coverage by simulation (the independent check): correlated pairs, n = 64."""
+    rng = np.random.default_rng(11)
+    n, sims, cover = 64, 1500, 0
+    pb = rho * pa + (1 - rho) * pb_other         # the marginal rate of b under this construction
+    for _ in range(sims):
+        a = rng.random(n) < pa
+        b = np.where(rng.random(n) < rho, a, rng.random(n) < pb_other)
+        r = analysis.paired_detection(a, b)
+        cover += r["diff_lo"] <= pa - pb <= r["diff_hi"]
+    assert 0.93 <= cover / sims <= 0.985
+
+
+def test_newcombe_interval_at_identical_outcomes_is_symmetric_about_zero():
+    lo, hi = analysis.newcombe_paired_ci(20, 0, 0, 0)
+    assert lo == pytest.approx(-hi) and 0 < hi < 0.25
+    assert all(math.isnan(v) for v in analysis.newcombe_paired_ci(0, 0, 0, 0))
+
+
+# ----------------------------------------------------------------------------- paired error
+def test_paired_error_sees_a_shift_and_not_noise():
+    rng = np.random.default_rng(3)
+    y = 0.5 + 0.1 * rng.standard_normal(80)
+    same = analysis.paired_error(y + 0.02 * rng.standard_normal(80), y, n_boot=500)
+    assert same["diff_lo"] < 0 < same["diff_hi"] and same["p_wilcoxon"] > 0.01
+    shifted = analysis.paired_error(y + 0.3 + 0.02 * rng.standard_normal(80), y, n_boot=500)
+    assert 0.25 < shifted["diff_lo"] < shifted["median_diff"] < shifted["diff_hi"] < 0.35
+    assert shifted["p_wilcoxon"] < 1e-6 and shifted["n"] == 80
+    assert analysis.paired_error([1.0, 2.0], [1.0, 2.0])["p_wilcoxon"] == 1.0
+    assert analysis.paired_error([], [])["n"] == 0
+
+
+# ----------------------------------------------------------------------------- range limit
+def test_logistic_fit_matches_a_general_optimiser():
+    """Newton on logit p = a + b (d - mean) against scipy's Nelder-Mead on the binomial NLL."""
+    from scipy.optimize import minimize
+    from scipy.special import log_expit
+
+    rng = np.random.default_rng(5)
+    d = np.arange(6.0, 12.01, 0.25)
+    n = np.full(len(d), 16)
+    k = rng.binomial(n, 1 / (1 + np.exp(2.0 * (d - 9.3))))
+
+    def nll(p):
+        z = -p[1] * (d - p[0])
+        return -np.sum(k * log_expit(z) + (n - k) * log_expit(-z))
+
+    ref = minimize(nll, [9.0, 1.0], method="Nelder-Mead", options={"xatol": 1e-9, "fatol": 1e-12, "maxiter": 5000})
+    d50, s = analysis.logistic_fit(d, k, n)
+    assert d50 == pytest.approx(ref.x[0], abs=1e-5) and s == pytest.approx(ref.x[1], rel=1e-4)
+    # rows of a 2-D k are fitted independently
+    d50s, ss = analysis.logistic_fit(d, np.vstack([k, k]), n)
+    assert np.allclose(d50s, d50) and np.allclose(ss, s)
+
+
+def test_range_limit_recovers_the_50_percent_distance_with_an_interval():
+    rng = np.random.default_rng(2)
+    d = np.arange(7.0, 11.01, 0.25)
+    n = np.full(len(d), 64)
+    k = rng.binomial(n, 1 / (1 + np.exp(3.0 * (d - 9.1))))
+    r = analysis.range_limit(d, k, n, n_boot=400, seed=0)
+    assert r["method"] == "logistic" and abs(r["d_limit_m"] - 9.1) < 0.1
+    assert r["ci_lo_m"] < 9.1 < r["ci_hi_m"] and r["ci_hi_m"] - r["ci_lo_m"] < 0.3
+    assert r["gof_p"] > 0.01 and r["n_frames"] == 64 * len(d)
+    # the model-free check: farthest distance whose Wilson lower bound reaches 0.5
+    from mirrorbench.bench.scoring import wilson_ci
+
+    good = [x for x, kk in zip(d, k) if wilson_ci(kk, 64)[0] >= 0.5]
+    assert r["wilson_last_m"] == max(good)
+    # a deterministic rebuild: same seed, same interval
+    assert analysis.range_limit(d, k, n, n_boot=400, seed=0) == r
+    # another threshold: p(d) = 0.8 lies nearer than p(d) = 0.5
+    r8 = analysis.range_limit(d, k, n, level=0.8, n_boot=200)
+    assert r8["d_limit_m"] < r["d_limit_m"] - 0.2
+
+
+def test_range_limit_separated_never_failing_and_never_recognised():
+    d = [7.0, 7.25, 7.5, 7.75]
+    n = [16, 16, 16, 16]
+    s = analysis.range_limit(d, [16, 16, 0, 0], n)
+    assert s["method"] == "separated" and (s["ci_lo_m"], s["ci_hi_m"], s["d_limit_m"]) == (7.25, 7.5, 7.375)
+    assert analysis.range_limit(d, [16, 16, 15, 9], n)["method"] == "never fails"
+    assert analysis.range_limit(d, [3, 1, 0, 0], n)["method"] == "never recognised"
+
+
+def test_range_limits_per_group_from_frame_outcomes():
+    rng = np.random.default_rng(9)
     rows = []
-    for det, rates in (("opencv", [1, 1, 0.75, 0.25, 0, 0]), ("opencv+cra", [1, 1, 1, 1, 0.5, 0])):
-        rows += [{"marker.side_m": 0.25, "detector": det, "rig.distance_m": x, "detection_rate": r}
-                 for x, r in zip(d, rates)]
-    # a never-failing group and a never-recognised one
-    rows += [{"marker.side_m": 0.525, "detector": "opencv", "rig.distance_m": x, "detection_rate": 1.0} for x in d]
-    rows += [{"marker.side_m": 0.525, "detector": "opencv+cra", "rig.distance_m": x, "detection_rate": 0.0} for x in d]
-    r = analysis.max_range(pd.DataFrame(rows), threshold=0.5).set_index(["marker.side_m", "detector"])
-    a = r.loc[(0.25, "opencv")]
-    assert (a.last_recognised_m, a.first_failed_m, a.max_distance_m, a.uncertainty_m) == (8.0, 10.0, 9.0, 1.0)
-    b = r.loc[(0.25, "opencv+cra")]
-    assert (b.max_distance_m, b.uncertainty_m) == (13.0, 1.0)   # 0.5 at 12 m counts (>= threshold)
-    c = r.loc[(0.525, "opencv")]
-    assert c.last_recognised_m == 14.0 and math.isnan(c.uncertainty_m) and math.isnan(c.first_failed_m)
-    e = r.loc[(0.525, "opencv+cra")]
-    assert math.isnan(e.last_recognised_m)
+    for side, d50 in ((0.25, 9.0), (0.525, 19.0)):
+        for det, shift in (("opencv", 0.0), ("opencv+cra", 0.5)):
+            for d in np.arange(d50 - 2, d50 + 2.01, 0.25):
+                p = 1 / (1 + np.exp(3.0 * (d - d50 - shift)))
+                for f in range(32):
+                    rows.append({"marker.side_m": side, "detector": det, "rig.distance_m": d, "frame": f,
+                                 "success": rng.random() < p, "found": True, "visible": True})
+    oc = pd.DataFrame(rows)
+    r = analysis.range_limits(oc, n_boot=200).set_index(["marker.side_m", "detector"])
+    for (side, det), truth in {(0.25, "opencv"): 9.0, (0.25, "opencv+cra"): 9.5, (0.525, "opencv"): 19.0,
+                               (0.525, "opencv+cra"): 19.5}.items():
+        row = r.loc[(side, det)]
+        assert abs(row.d_limit_m - truth) < 0.25 and row.ci_lo_m < row.d_limit_m < row.ci_hi_m
+        assert row.min_frames_per_point == 32
+    assert (r["method"] == "logistic").all()
+    found = analysis.range_limits(oc, outcome="found", n_boot=50)
+    assert (found["method"] == "never fails").all()
 
 
-def _spp_tables(rates, rmse):
-    """Points at spp values with k successes of n and per-detection corner RMSE samples."""
-    pts, frames = [], []
-    for i, (spp, (k, n)) in enumerate(rates.items()):
-        lo, hi = scoring.wilson_ci(k, n)
-        pts.append({"point": i, "render.spp": spp, "rig.distance_m": 3.0, "detector": "opencv",
-                    "detection_rate": k / n, "rate_ci_lo": lo, "rate_ci_hi": hi})
-        for j, e in enumerate(rmse[spp]):
-            frames.append({"point": i, "detector": "opencv", "frame": j, "detected": True, "corner_rmse_px": e})
-    return pd.DataFrame(frames), pd.DataFrame(pts)
-
-
-def test_spp_convergence_finds_the_lowest_matching_spp():
-    rng = np.random.default_rng(0)
-    rates = {1: (1, 20), 4: (12, 20), 16: (19, 20), 64: (20, 20), 256: (20, 20)}
-    rmse = {1: 3 + 0.1 * rng.standard_normal(20), 4: 1.5 + 0.1 * rng.standard_normal(20),
-            16: 0.5 + 0.1 * rng.standard_normal(20), 64: 0.5 + 0.1 * rng.standard_normal(20),
-            256: 0.5 + 0.1 * rng.standard_normal(20)}
-    frames, pts = _spp_tables(rates, rmse)
-    tab, conv = analysis.spp_convergence(frames, pts, 256)
-    assert conv == 16
-    ok = tab.set_index("spp")
-    assert not ok.loc[1, "rate_ok"] and not ok.loc[4, "rmse_ok"] and ok.loc[16, "rate_ok"] and ok.loc[16, "rmse_ok"]
+# ----------------------------------------------------------------------------- paired summary
+def test_paired_summary_matches_frames_across_the_condition_column():
+    """Two conditions x two distances x 10 frames; counts and corner errors set by hand."""
+    oc, fr = [], []
+    for dist, succ_a, succ_b in ((3.4, [1] * 10, [1] * 8 + [0] * 2), (4.2, [0] * 10, [1] * 6 + [0] * 4)):
+        for ref, succ in ((False, succ_a), (True, succ_b)):
+            for f, s in enumerate(succ):
+                oc.append({"point": 0, "rig.distance_m": dist, "reference": ref, "detector": "opencv", "frame": f,
+                           "success": bool(s), "found": bool(s), "visible": True})
+                fr.append({"rig.distance_m": dist, "reference": ref, "detector": "opencv", "frame": f,
+                           "marker": "outer", "view": "forward", "detected": bool(s),
+                           "corner_rmse_px": (0.5 if not ref else 0.3) + 0.01 * f})
+    t = analysis.paired_summary(pd.DataFrame(oc).drop(columns="point"), pd.DataFrame(fr), ["rig.distance_m"],
+                                "reference", False, True, n_boot=200).set_index("rig.distance_m")
+    a, b = t.loc[3.4], t.loc[4.2]
+    assert (a.n, a.n10, a.n01, a.n11) == (10, 2, 0, 8)
+    assert (b.n, b.n10, b.n01, b.n00) == (10, 0, 6, 4) and b.p_mcnemar == pytest.approx(2 / 64)
+    assert a.err_n == 8 and a.err_median_diff == pytest.approx(0.2) and b.err_n == 0

@@ -104,99 +104,6 @@ def pose_summary(info, poses):
     return pd.DataFrame(rows)
 
 
-def max_range(pts, x_col="rig.distance_m", group_cols=("marker.side_m", "detector"), threshold=0.5,
-              rate_col="detection_rate"):
-    """Largest recognised distance per group: the transition between the last distance whose
-    detection rate reaches ``threshold`` (before the first failure beyond it) and the next one.
-    Returns rows with ``max_distance_m`` (midpoint), ``uncertainty_m`` (half the gap), the last
-    good and the first failed distance."""
-    import pandas as pd
-
-    rows = []
-    group_cols = [c for c in group_cols if c in pts.columns]
-    for kv, g in pts.groupby(group_cols, sort=False):
-        kv = kv if isinstance(kv, tuple) else (kv,)
-        g = g.sort_values(x_col)
-        d = g[x_col].to_numpy(float)
-        rate = g[rate_col].to_numpy(float)
-        ok = rate >= threshold
-        any_det = d[rate > 0]
-        last_good, first_fail = math.nan, math.nan
-        for i in range(len(d)):
-            if ok[i]:
-                last_good = d[i]
-            elif math.isfinite(last_good):
-                first_fail = d[i]
-                break
-        if math.isfinite(last_good) and math.isfinite(first_fail):
-            est, unc = (last_good + first_fail) / 2, (first_fail - last_good) / 2
-        else:
-            est, unc = last_good, math.nan
-        rows.append({**dict(zip(group_cols, kv)), "last_recognised_m": last_good, "first_failed_m": first_fail,
-                     "max_distance_m": est, "uncertainty_m": unc,
-                     "farthest_any_detection_m": float(any_det.max()) if len(any_det) else math.nan})
-    return pd.DataFrame(rows)
-
-
-def mean_ci(v):
-    v = np.asarray(v, float)
-    v = v[np.isfinite(v)]
-    if len(v) < 2:
-        return (float(v.mean()) if len(v) else math.nan, math.nan, math.nan)
-    from scipy import stats
-
-    m = float(v.mean())
-    h = float(stats.t.ppf(0.975, len(v) - 1) * v.std(ddof=1) / math.sqrt(len(v)))
-    return m, m - h, m + h
-
-
-def spp_convergence(frames, pts, ref_spp, x_col="render.spp"):
-    """Per spp: does every (other point, detector) match the reference spp within the CIs (detection
-    rate Wilson CIs overlap; corner-RMSE t-intervals overlap)? Returns (table, lowest converged spp)."""
-    import pandas as pd
-
-    others = [c for c in pts.columns if c.count(".") and c != x_col]
-    rows = []
-    f = frames[frames["detected"]]
-    for spp, g in pts.groupby(x_col):
-        ok_all = True
-        for r in g.to_dict("records"):
-            sel = (pts[x_col] == ref_spp) & (pts["detector"] == r["detector"])
-            for c in others:
-                sel &= pts[c] == r[c]
-            ref = pts[sel]
-            if ref.empty:
-                continue
-            ref = ref.iloc[0]
-            if not (ref["detection_rate"] > 0):
-                continue  # a reference that detects nothing cannot tell spp values apart
-            rate_ok = (not (r["rate_ci_hi"] < ref["rate_ci_lo"] or r["rate_ci_lo"] > ref["rate_ci_hi"])
-                       if math.isfinite(r["detection_rate"]) and math.isfinite(ref["detection_rate"]) else True)
-            m, lo, hi = mean_ci(f[(f.point == r["point"]) & (f.detector == r["detector"])]["corner_rmse_px"])
-            mr, lor, hir = mean_ci(f[(f.point == ref["point"]) & (f.detector == r["detector"])]["corner_rmse_px"])
-            if all(math.isfinite(x) for x in (lo, hi, lor, hir)):
-                rmse_ok = not (hi < lor or lo > hir)
-            else:
-                rmse_ok = True
-            ok_all &= bool(rate_ok and rmse_ok)
-            rows.append({"spp": spp, "detector": r["detector"], **{c: r[c] for c in others},
-                         "detection_rate": r["detection_rate"], "rate_ci": f"[{r['rate_ci_lo']:.2f}, {r['rate_ci_hi']:.2f}]",
-                         "ref_rate_ci": f"[{ref['rate_ci_lo']:.2f}, {ref['rate_ci_hi']:.2f}]",
-                         "corner_rmse_px": m, "rmse_ci_lo": lo, "rmse_ci_hi": hi,
-                         "ref_rmse_px": mr, "rate_ok": rate_ok, "rmse_ok": rmse_ok})
-    tab = pd.DataFrame(rows)
-    if tab.empty:
-        return tab, None
-    ok = tab.groupby("spp").apply(lambda g: bool((g.rate_ok & g.rmse_ok).all()), include_groups=False)
-    spps = sorted(ok.index)
-    converged = None
-    for i, s in enumerate(spps):  # lowest spp from which every higher spp also matches
-        if all(ok[t] for t in spps[i:]):
-            converged = s
-            break
-    return tab, converged
-
-
 def drop_off(distances_cm, rates) -> float:
     """First distance (cm) from which on every rate is < DROP_THRESHOLD x the best; NaN if none."""
     d = np.asarray(distances_cm, float)
@@ -294,3 +201,275 @@ def realism_tables(info, frames, dets, pts):
     return long, wide, fp, pd.DataFrame(gain)
 
 
+
+
+# ----------------------------------------------------------------------------- per-frame outcomes
+def frame_outcomes(frames, point_cols=("point",)):
+    """One row per point x detector x frame: ``success`` (some marker correctly detected),
+    ``found`` (loose criterion), ``visible`` (some marker wholly inside a view) -- the same
+    per-frame reduction as :func:`mirrorbench.bench.scoring.aggregate_points`."""
+    key = list(point_cols) + ["detector", "frame"]
+    agg = {"success": ("detected", "any"), "visible": ("in_view", "any")}
+    agg["found"] = ("found", "any") if "found" in frames.columns else ("detected", "any")
+    return frames.groupby(key, sort=False).agg(**agg).reset_index()
+
+
+# ----------------------------------------------------------------------------- paired comparisons
+def mcnemar_exact(n10: int, n01: int) -> float:
+    """Two-sided exact McNemar p-value from the discordant pair counts (binomial test of
+    ``n10`` in ``n10 + n01`` against 1/2); 1.0 when there is no discordant pair."""
+    from scipy.stats import binomtest
+
+    n = int(n10) + int(n01)
+    return 1.0 if n == 0 else float(binomtest(int(n10), n, 0.5).pvalue)
+
+
+def newcombe_paired_ci(n11: int, n10: int, n01: int, n00: int, z: float = 1.959963984540054):
+    """95 % interval of the paired difference of proportions p_A - p_B, Newcombe (1998, Stat. Med.
+    17:2635, method 10: Wilson score limits combined with the phi correlation). ``n10``: pairs
+    where A succeeded and B failed, ``n01`` the reverse. Returns (lo, hi); (nan, nan) for n = 0."""
+    from mirrorbench.bench.scoring import wilson_ci
+
+    n11, n10, n01, n00 = (int(v) for v in (n11, n10, n01, n00))
+    n = n11 + n10 + n01 + n00
+    if n == 0:
+        return math.nan, math.nan
+    a, b = n11 + n10, n11 + n01            # successes of A and of B
+    p1, p2 = a / n, b / n
+    l1, u1 = wilson_ci(a, n, z)
+    l2, u2 = wilson_ci(b, n, z)
+    den = (n11 + n10) * (n01 + n00) * (n11 + n01) * (n10 + n00)
+    phi = (n11 * n00 - n10 * n01) / math.sqrt(den) if den > 0 else 0.0
+    d = p1 - p2
+    dl = math.sqrt(max(0.0, (p1 - l1) ** 2 - 2 * phi * (p1 - l1) * (u2 - p2) + (u2 - p2) ** 2))
+    du = math.sqrt(max(0.0, (u1 - p1) ** 2 - 2 * phi * (u1 - p1) * (p2 - l2) + (p2 - l2) ** 2))
+    return max(-1.0, d - dl), min(1.0, d + du)
+
+
+def paired_detection(a, b) -> dict:
+    """Paired comparison of per-frame success under two conditions on the SAME frames (same poses
+    and seeds): ``a``, ``b`` bool arrays. Returns n, the 2x2 counts, both rates with their Wilson
+    intervals, the difference a - b with Newcombe's paired interval and the exact McNemar p."""
+    from mirrorbench.bench.scoring import wilson_ci
+
+    a = np.asarray(a, bool)
+    b = np.asarray(b, bool)
+    if a.shape != b.shape:
+        raise ValueError("paired_detection: a and b must have the same length")
+    n11, n10 = int((a & b).sum()), int((a & ~b).sum())
+    n01, n00 = int((~a & b).sum()), int((~a & ~b).sum())
+    n = len(a)
+    lo_a, hi_a = wilson_ci(n11 + n10, n)
+    lo_b, hi_b = wilson_ci(n11 + n01, n)
+    dlo, dhi = newcombe_paired_ci(n11, n10, n01, n00)
+    return {"n": n, "n11": n11, "n10": n10, "n01": n01, "n00": n00,
+            "rate_a": (n11 + n10) / n if n else math.nan, "rate_a_lo": lo_a, "rate_a_hi": hi_a,
+            "rate_b": (n11 + n01) / n if n else math.nan, "rate_b_lo": lo_b, "rate_b_hi": hi_b,
+            "diff": (n10 - n01) / n if n else math.nan, "diff_lo": dlo, "diff_hi": dhi,
+            "p_mcnemar": mcnemar_exact(n10, n01)}
+
+
+def paired_error(x, y, n_boot: int = 2000, seed: int = 0, conf: float = 0.95) -> dict:
+    """Paired comparison of an error measured on the same items under two conditions (``x`` - ``y``,
+    e.g. corner RMSE at the default spp minus at the reference): n, median of each, median of the
+    differences with a paired-bootstrap percentile interval (``n_boot`` resamples of the pairs,
+    fixed ``seed``), and the Wilcoxon signed-rank p (scipy; 1.0 when every difference is 0)."""
+    from scipy.stats import wilcoxon
+
+    x = np.asarray(x, float)
+    y = np.asarray(y, float)
+    ok = np.isfinite(x) & np.isfinite(y)
+    x, y = x[ok], y[ok]
+    d = x - y
+    n = len(d)
+    out = {"n": n, "median_a": float(np.median(x)) if n else math.nan,
+           "median_b": float(np.median(y)) if n else math.nan,
+           "median_diff": float(np.median(d)) if n else math.nan, "diff_lo": math.nan, "diff_hi": math.nan,
+           "p_wilcoxon": math.nan}
+    if n == 0:
+        return out
+    rng = np.random.default_rng(seed)
+    idx = rng.integers(0, n, size=(n_boot, n))
+    med = np.median(d[idx], axis=1)
+    q = (1 - conf) / 2
+    out["diff_lo"], out["diff_hi"] = float(np.quantile(med, q)), float(np.quantile(med, 1 - q))
+    out["p_wilcoxon"] = 1.0 if not np.any(d != 0) else float(wilcoxon(d).pvalue)
+    return out
+
+
+# ----------------------------------------------------------------------------- range limit
+def logistic_fit(d, k, n, ridge: float = 1e-6, iters: int = 100):
+    """Maximum-likelihood fit of p(d) = 1 / (1 + exp(s (d - d50))) to ``k`` successes of ``n``
+    frames at distances ``d`` (binomial likelihood: every frame counts), by Newton-Raphson on
+    logit p = a + b (d - mean d). ``k`` may be 2-D (replicates x points): all rows are fitted at
+    once. A tiny ridge on b keeps a perfectly separated sample finite (its MLE slope is infinite;
+    d50 then lies in the gap). Returns (d50, s) as floats or arrays."""
+    from scipy.special import expit
+
+    d = np.asarray(d, float)
+    n = np.asarray(n, float)
+    K = np.atleast_2d(np.asarray(k, float))
+    dm = float(np.average(d, weights=n))
+    x = d - dm
+    r0 = np.clip(K.sum(1) / n.sum(), 1e-3, 1 - 1e-3)
+    a = np.log(r0 / (1 - r0))
+    b = np.full(len(K), -1.0 / (float(np.ptp(d)) or 1.0))
+    for _ in range(iters):
+        p = expit(a[:, None] + b[:, None] * x)
+        w = n * p * (1 - p)
+        g0 = (K - n * p).sum(1)
+        g1 = ((K - n * p) * x).sum(1) - ridge * b
+        h00 = w.sum(1) + 1e-12
+        h01 = (w * x).sum(1)
+        h11 = (w * x * x).sum(1) + ridge
+        det = h00 * h11 - h01 * h01
+        da = (h11 * g0 - h01 * g1) / det
+        db = (h00 * g1 - h01 * g0) / det
+        step = np.maximum(1.0, np.abs(db) * (float(np.ptp(d)) or 1.0) / 4.0)   # damp huge slope steps
+        a, b = a + da / step, b + db / step
+        if np.all(np.abs(da) + np.abs(db) * (float(np.ptp(d)) or 1.0) < 1e-10):
+            break
+    with np.errstate(divide="ignore"):
+        d50 = dm - a / b
+    s = -b
+    if np.ndim(k) == 1:
+        return float(d50[0]), float(s[0])
+    return d50, s
+
+
+def range_limit(d, k, n, level: float = 0.5, n_boot: int = 400, seed: int = 0, conf: float = 0.95) -> dict:
+    """The distance at which the recognition rate falls through ``level``, with a confidence interval.
+
+    Model: a logistic curve of rate vs distance fitted to every frame (:func:`logistic_fit`), its
+    ``level`` crossing ``d_limit``; interval: percentile bootstrap (``n_boot`` replicates, each
+    point's frames resampled with replacement, fixed ``seed``). ``gof_p``: deviance goodness of
+    fit against chi-square with points - 2 degrees of freedom (approximate with few frames per
+    point; small = the curve does not describe the points, read the points then).
+    When the sample is perfectly separated (every frame up to some distance succeeds, every frame
+    beyond fails) no curve is identifiable: the interval is then the gap between the last all-success
+    and the first all-failure distance (``method`` "separated"). Also returns the model-free
+    ``wilson_last_m``: the farthest distance whose 95 % Wilson lower bound reaches ``level``.
+    """
+    from scipy.stats import chi2
+
+    from mirrorbench.bench.scoring import wilson_ci
+
+    d = np.asarray(d, float)
+    k = np.asarray(k, float)
+    n = np.asarray(n, float)
+    keep = n > 0
+    d, k, n = d[keep], k[keep], n[keep]
+    order = np.argsort(d)
+    d, k, n = d[order], k[order], n[order]
+    out = {"n_points": int(len(d)), "n_frames": int(n.sum()), "min_frames_per_point": int(n.min()) if len(n) else 0,
+           "d_limit_m": math.nan, "ci_lo_m": math.nan, "ci_hi_m": math.nan, "slope_per_m": math.nan,
+           "gof_p": math.nan, "method": "none", "wilson_last_m": math.nan}
+    if not len(d):
+        return out
+    lbs = [wilson_ci(ki, ni)[0] for ki, ni in zip(k, n)]
+    good = [di for di, lb in zip(d, lbs) if lb >= level]
+    out["wilson_last_m"] = float(max(good)) if good else math.nan
+    rate = k / n
+    if (rate >= level).all() or (rate < level).all():
+        out["method"] = "never fails" if (rate >= level).all() else "never recognised"
+        return out
+    # perfect separation: all-success up to some index, all-failure after it
+    for i in range(len(d) - 1):
+        if (k[: i + 1] == n[: i + 1]).all() and (k[i + 1:] == 0).all():
+            out.update(method="separated", d_limit_m=float((d[i] + d[i + 1]) / 2), ci_lo_m=float(d[i]),
+                       ci_hi_m=float(d[i + 1]))
+            return out
+    d50, s = logistic_fit(d, k, n)
+    shift = math.log(1 / level - 1) / s     # p(d) = level (0 for level 0.5)
+    p_hat = np.clip(1 / (1 + np.exp(s * (d - d50))), 1e-12, 1 - 1e-12)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        dev = 2 * np.sum(np.where(k > 0, k * np.log(k / (n * p_hat)), 0.0)
+                         + np.where(n - k > 0, (n - k) * np.log((n - k) / (n * (1 - p_hat))), 0.0))
+    rng = np.random.default_rng(seed)
+    kb = rng.binomial(n.astype(int), rate, size=(n_boot, len(d))).astype(float)
+    b50, bs = logistic_fit(d, kb, n)
+    boot = b50 + np.log(1 / level - 1) / bs
+    boot = boot[np.isfinite(boot)]
+    q = (1 - conf) / 2
+    out.update(method="logistic", d_limit_m=float(d50 + shift), slope_per_m=float(s),
+               gof_p=float(chi2.sf(dev, max(1, len(d) - 2))),
+               ci_lo_m=float(np.quantile(boot, q)) if len(boot) else math.nan,
+               ci_hi_m=float(np.quantile(boot, 1 - q)) if len(boot) else math.nan)
+    return out
+
+
+def range_limits(outcomes, x_col="rig.distance_m", group_cols=("marker.side_m", "detector"),
+                 level: float = 0.5, outcome: str = "success", n_boot: int = 400, seed: int = 0):
+    """:func:`range_limit` per group (marker size x detector) from per-frame outcomes
+    (:func:`frame_outcomes` with the sweep values merged in); visible frames only. Adds the last
+    recognised and the first failed distance (rate vs ``level``) and the farthest single success."""
+    import pandas as pd
+
+    vis = outcomes[outcomes["visible"]]
+    group_cols = [c for c in group_cols if c in vis.columns]
+    rows = []
+    for kv, g in vis.groupby(group_cols, sort=False):
+        kv = kv if isinstance(kv, tuple) else (kv,)
+        per = g.groupby(x_col)[outcome].agg(["sum", "size"]).reset_index().sort_values(x_col)
+        d = per[x_col].to_numpy(float)
+        k = per["sum"].to_numpy(float)
+        n = per["size"].to_numpy(float)
+        r = range_limit(d, k, n, level, n_boot=n_boot, seed=seed)
+        rate = k / n
+        last_good, first_fail = math.nan, math.nan
+        for i in range(len(d)):
+            if rate[i] >= level:
+                last_good = d[i]
+            elif math.isfinite(last_good):
+                first_fail = d[i]
+                break
+        rows.append({**dict(zip(group_cols, kv)), **r, "last_recognised_m": last_good, "first_failed_m": first_fail,
+                     "farthest_any_detection_m": float(d[k > 0].max()) if (k > 0).any() else math.nan})
+    return pd.DataFrame(rows)
+
+
+def with_points(df, info):
+    """``df`` (with a ``point`` column) with the sweep values of each point merged in (run.json)."""
+    import pandas as pd
+
+    pdf = pd.DataFrame([{"point": i, **p} for i, p in enumerate(info["points"])])
+    drop = [c for c in pdf.columns if c != "point" and c in df.columns]
+    return df.drop(columns=drop).merge(pdf, on="point", how="left")
+
+
+def paired_summary(outcomes, frames, group_cols, cond_col: str, a, b, n_boot: int = 2000, seed: int = 0):
+    """Paired comparison of condition ``cond_col == a`` against ``cond_col == b`` on the same frames.
+
+    ``outcomes``: :func:`frame_outcomes` rows with the sweep values (:func:`with_points`);
+    ``frames``: the frame table with the sweep values. Pairs are matched on every sweep column
+    except ``cond_col``, the detector and the frame index (same pose and seed); frames where the
+    marker is not visible under either condition are left out. Per ``group_cols`` x detector:
+    :func:`paired_detection` of the success flags (prefix-free columns) and :func:`paired_error`
+    of the corner RMSE of correct detections of the same ground-truth marker in the same view in
+    both (columns ``err_*``)."""
+    import pandas as pd
+
+    sweep = [c for c in outcomes.columns if c not in ("point", "detector", "frame", "success", "found", "visible")]
+    match = [c for c in sweep if c != cond_col]
+    A = outcomes[outcomes[cond_col] == a]
+    B = outcomes[outcomes[cond_col] == b]
+    pair = A.merge(B, on=match + ["detector", "frame"], suffixes=("_a", "_b"))
+    pair = pair[pair["visible_a"] & pair["visible_b"]]
+    fa = frames[(frames[cond_col] == a) & frames["detected"]]
+    fb = frames[(frames[cond_col] == b) & frames["detected"]]
+    fcols = match + ["detector", "frame", "marker", "view"]
+    err = fa[fcols + ["corner_rmse_px"]].merge(fb[fcols + ["corner_rmse_px"]], on=fcols, suffixes=("_a", "_b"))
+    group_cols = list(group_cols)
+    rows = []
+    keys = group_cols + ["detector"]
+    for kv, g in pair.groupby(keys, sort=True):
+        kv = kv if isinstance(kv, tuple) else (kv,)
+        e = err
+        for c, v in zip(keys, kv):
+            e = e[e[c] == v]
+        rec = dict(zip(keys, kv))
+        rec.update(paired_detection(g["success_a"].to_numpy(), g["success_b"].to_numpy()))
+        pe = paired_error(e["corner_rmse_px_a"].to_numpy(), e["corner_rmse_px_b"].to_numpy(), n_boot=n_boot, seed=seed)
+        rec.update({f"err_{k}": v for k, v in pe.items()})
+        rows.append(rec)
+    return pd.DataFrame(rows)

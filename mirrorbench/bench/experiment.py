@@ -91,9 +91,20 @@ class AnalysisConfig:
 
 
 @dataclass(frozen=True)
+class ReferenceConfig:
+    """Paired reference frames (spp convergence): every sweep point is rendered twice with the same
+    poses and seeds, at the experiment's spp and as a reference whose marker windows are rendered
+    at ``spp`` (:mod:`mirrorbench.bench.reference`); points carry ``reference`` = false / true."""
+
+    spp: int = spec(0, lo=0, hi=65536, doc="reference samples per pixel in the marker windows; 0 = no pairs")
+    margin_px: float = spec(16.0, lo=0.0, hi=1000.0, doc="window margin around the printed sheet, pixels")
+
+
+@dataclass(frozen=True)
 class QuickConfig:
     frames: int = spec(2, lo=1, hi=100000)
-    spp: int = spec(4, lo=1, hi=65536)
+    spp: int = spec(4, lo=0, hi=65536, doc="0 = the scene's render.spp")
+    reference_spp: int = spec(0, lo=0, hi=65536, doc="--quick reference spp; 0 = [reference] spp")
     sweep: dict = spec({}, doc="replacement value lists for --quick")
     scene_overrides: dict = spec({}, doc="extra scene overrides for --quick")
 
@@ -105,7 +116,7 @@ class Experiment:
     scene: str = spec("", doc="path to scenes/*.toml, relative to this file (or the working dir)")
     report: str = spec("detection", choices=REPORTS)
     frames: int = spec(4, lo=1, hi=100000, doc="frames per sweep point")
-    spp: int = spec(16, lo=1, hi=65536)
+    spp: int = spec(16, lo=0, hi=65536, doc="samples per pixel; 0 = the scene's render.spp (its default)")
     seed: int = spec(0, lo=0, hi=2**31 - 1)
     detectors: tuple = spec(("opencv+cra", "opencv"), doc="any of " + ", ".join(DETECTORS))
     solvers: tuple = spec(("rpnp",), doc="any of " + ", ".join(SOLVERS) + "; the first is timed")
@@ -116,6 +127,7 @@ class Experiment:
     variants: dict = spec({}, doc="named scene-override sets crossed with the sweep (ablations): "
                                   "{name = {dotted path = value}}; a point's 'variant' names one")
     quick: QuickConfig = field(default_factory=QuickConfig)
+    reference: ReferenceConfig = field(default_factory=ReferenceConfig)
     evaluate: EvaluateConfig = field(default_factory=EvaluateConfig)
     analysis: AnalysisConfig = field(default_factory=AnalysisConfig)
     source: str = field(default="<dict>", compare=False)
@@ -151,6 +163,10 @@ class Experiment:
     def points(self, quick: bool = False) -> list[dict]:
         """The sweep points: a list of {dotted path: value} (one empty point with no sweep)."""
         sw = self.sweep_values(quick)
+        if self.reference.spp:
+            # each point twice, default then reference, with the same poses and seeds
+            inner = dataclasses.replace(self, reference=ReferenceConfig()).points(quick)
+            return [{**p, "reference": r} for p in inner for r in (False, True)]
         if self.variants:
             # the variant is the outer loop: {"variant": name, ...sweep values}
             inner = dataclasses.replace(self, variants={}).points(quick)
@@ -172,7 +188,12 @@ class Experiment:
         return self.quick.frames if quick else self.frames
 
     def n_spp(self, quick: bool = False) -> int:
+        """Samples per pixel of a run (0: the scene's ``render.spp``)."""
         return self.quick.spp if quick else self.spp
+
+    def reference_spp(self, quick: bool = False) -> int:
+        """Reference spp of the paired frames (0: no pairs)."""
+        return (self.quick.reference_spp or self.reference.spp) if quick else self.reference.spp
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
@@ -275,6 +296,9 @@ def point_scene(base: Scene, point: dict, source: str = "<sweep>", variants: dic
     if not point:
         return base
     point = dict(point)
+    point.pop("reference", None)   # a paired-reference flag, not a scene path
+    if not point:
+        return base
     if "variant" in point:
         name = point.pop("variant")
         if not variants or name not in variants:

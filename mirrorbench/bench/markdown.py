@@ -69,7 +69,10 @@ def effects_phrase(info) -> str:
     return ", ".join(parts[:-1]) + (" and " if len(parts) > 1 else "") + parts[-1]
 
 
-def setup_lines(info):
+def setup_lines(info, pts=None):
+    """The Setup bullet list of a README: experiment, sweep, sampling, detectors, machine, image
+    pipeline, provenance (rendering-code hash, stale reuse) and sample sizes (``pts``: the point
+    summary, for the visible-frame counts)."""
     e = info["experiment"]
     sc = info["scene"]
     cam = sc["camera"]
@@ -99,7 +102,88 @@ def setup_lines(info):
     if any(v for k, v in ev.items() if k != "dist_delta") or any(ev.get("dist_delta", [])):
         lines.append(f"- **Calibration-mismatch mode**: the evaluator's model is perturbed by {ev} "
                      "(renders use the true model).")
+    lines += provenance_lines(info)
+    if pts is not None:
+        lines += sample_lines(info, pts)
     return lines
+
+
+def dataset_hashes(info) -> list[str]:
+    """The rendering-code hash (8 hex digits) of each dataset in run.json, from its cache folder
+    name (``<scene>-<config key>-<code hash>``); '?' where the name carries none."""
+    out = []
+    for d in info.get("datasets", []):
+        tail = os.path.basename(str(d.get("dataset", "")).rstrip("/")).rsplit("-", 1)
+        out.append(tail[1] if len(tail) == 2 and len(tail[1]) == 8 else "?")
+    return out
+
+
+def provenance_lines(info) -> list[str]:
+    """Which rendering code made the data and whether stale datasets were reused (run.json)."""
+    code = info.get("dataset_code_hash")
+    if not code:
+        return ["- Provenance: **not recorded** (run.json has no `dataset_code_hash`): the rendering code "
+                "behind these images is unknown."]
+    hs = dataset_hashes(info)
+    same = sum(h == code[:8] for h in hs)
+    other = sorted({h for h in hs if h != code[:8]})
+    text = (f"- Provenance: rendering code `{code}` (`dataset_code_hash`: the rendering and ground-truth "
+            f"source); {same} of {len(hs)} datasets rendered by it")
+    if other:
+        text += (f", **{len(hs) - same} by other code** ({', '.join(f'`{h}`' for h in other)}: the source "
+                 "changed while the run rendered, or stale datasets were reused; those images may differ from "
+                 "what the recorded code makes)")
+    if info.get("reuse_stale"):
+        text += "; **`--reuse-stale`**: cached datasets of older code were accepted."
+    else:
+        text += "; no stale dataset reused (`reuse_stale` false)."
+    return [text]
+
+
+def sample_lines(info, pts) -> list[str]:
+    """Sample sizes: frames per point, visible frames per point x detector, and the interval rule."""
+    n_pts = len(info.get("points", [])) or 1
+    fpp = info["frames_per_point"]
+    vis = "?"
+    if "n_visible" in pts.columns and len(pts):
+        seen = pts[pts["n_visible"] > 0]
+        n_blind = int(pts.loc[pts["n_visible"] == 0, "point"].nunique()) if "point" in pts.columns else 0
+        if len(seen):
+            lo, hi = int(seen["n_visible"].min()), int(seen["n_visible"].max())
+            vis = f"{lo}" if lo == hi else f"{lo}-{hi}"
+        else:
+            vis = "0"
+        if n_blind:
+            vis += f" (0 at the {n_blind} blind point{'s' if n_blind > 1 else ''})"
+    return [f"- Sample: {fpp} frames per point x {n_pts} points; {vis} frames per point and detector with the "
+            "whole marker in a view (`n_visible`), the denominator of every rate; every rate is given with its "
+            "95 % Wilson interval (`rate_ci_lo`, `rate_ci_hi` in `points.csv`)."]
+
+
+def rate_ci(rate, lo, hi, nd: int = 2) -> str:
+    """'0.94 [0.72, 0.99]' (a rate and its interval); '–' for a missing rate."""
+    if rate is None or not math.isfinite(float(rate)):
+        return "–"
+    return f"{rate:.{nd}f} [{lo:.{nd}f}, {hi:.{nd}f}]"
+
+
+def wilson_text(k, n, nd: int = 2) -> str:
+    """'k/n = 0.94 [0.72, 0.99]' with the 95 % Wilson interval."""
+    from mirrorbench.bench.scoring import wilson_ci
+
+    if not n:
+        return f"{int(k)}/0"
+    lo, hi = wilson_ci(k, n)
+    return f"{int(k)}/{int(n)} = {rate_ci(k / n, lo, hi, nd)}"
+
+
+def pvalue(p) -> str:
+    """A p-value to two significant digits ('p = 0.031', 'p < 0.0001', 'p = 1')."""
+    if p is None or not math.isfinite(float(p)):
+        return "p = –"
+    if p < 1e-4:
+        return "p < 0.0001"
+    return f"p = {p:.2g}"
 
 
 def mismatch(info) -> bool:
@@ -107,3 +191,17 @@ def mismatch(info) -> bool:
     return any(v for k, v in ev.items() if k != "dist_delta") or any(ev.get("dist_delta", []))
 
 
+
+
+def report_dir(info) -> str:
+    """The default results folder of the run (``reports/<name>``, ``_clean`` with --clean)."""
+    return f"reports/{info['experiment']['name']}{'_clean' if info.get('clean') else ''}"
+
+
+def rerun_line(info) -> str:
+    """How to rebuild this README (no rendering) and how to rerun the experiment."""
+    flags = (" --clean" if info.get("clean") else "") + (" --quick" if info.get("quick") else "")
+    exp = os.path.normpath(info.get("experiment_file") or f"experiments/{info['experiment']['name']}.toml")
+    return (f"Regenerate this report from the tables alone with `mirrorbench report {report_dir(info)}` (no "
+            f"rendering); rerun with `mirrorbench run {exp}{flags}` (cached datasets of the same rendering code "
+            "are reused).")

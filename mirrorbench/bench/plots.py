@@ -186,3 +186,76 @@ def realism_gain(gain, path: Path):
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def range_rate(points, fits, x_col: str, x_label: str, path: Path, level: float, title: str = ""):
+    """Detection rate vs distance per detector (95 % Wilson band), the fitted logistic curve
+    (dashed) and the limit with its 95 % interval (a bar at ``level``); ``fits``: rows of
+    ``range.csv`` for these points (``detector``, ``max_distance_m``, ``slope_per_m``, CI)."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(7.5, 4.2))
+    fit_by = {r["detector"]: r for r in fits.to_dict("records")}
+    for k, (det, g) in enumerate(points.groupby("detector", sort=False)):
+        g = g.sort_values(x_col)
+        x = g[x_col].to_numpy(float)
+        c = COLOURS.get(det)
+        ax.plot(x, g["detection_rate"], "o", ms=4, color=c, label=LABELS.get(det, det))
+        ax.fill_between(x, g["rate_ci_lo"], g["rate_ci_hi"], color=c, alpha=0.15, linewidth=0)
+        r = fit_by.get(det)
+        if r is None:
+            continue
+        if r["method"] == "logistic":
+            xs = np.linspace(x.min(), x.max(), 300)
+            d50 = r["max_distance_m"] - math.log(1 / level - 1) / r["slope_per_m"]
+            ax.plot(xs, 1 / (1 + np.exp(r["slope_per_m"] * (xs - d50))), "--", color=c, lw=1.2,
+                    label=f"{LABELS.get(det, det)}: logistic fit")
+        if r["method"] in ("logistic", "separated"):
+            y = level + (k - 0.5) * 0.04
+            ax.errorbar([r["max_distance_m"]], [y], xerr=[[r["max_distance_m"] - r["max_distance_ci_lo_m"]],
+                                                          [r["max_distance_ci_hi_m"] - r["max_distance_m"]]],
+                        fmt="D", color=c, capsize=4, ms=5,
+                        label=f"limit {r['max_distance_m']:.2f} m [{r['max_distance_ci_lo_m']:.2f}, "
+                              f"{r['max_distance_ci_hi_m']:.2f}]")
+    ax.axhline(level, color="k", lw=0.6, ls=":")
+    ax.set_xlabel(x_label)
+    ax.set_ylabel("detection rate (strict corners)")
+    ax.set_ylim(-0.03, 1.03)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="lower left")
+    if title:
+        ax.set_title(title, fontsize=9)
+    return _save(fig, path)
+
+
+def paired_rates(table, x_col: str, x_label: str, path: Path, label_a: str, label_b: str):
+    """Two panels from a paired comparison table (:func:`mirrorbench.bench.analysis.paired_summary`
+    rows per ``x_col`` x detector): detection rate under both conditions with Wilson intervals, and
+    the median corner-RMSE difference (a - b) with its bootstrap interval."""
+    plt = _plt()
+    fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(11.0, 4.2))
+    for k, (det, g) in enumerate(table.groupby("detector", sort=False)):
+        g = g.sort_values(x_col)
+        x = g[x_col].to_numpy(float) + (k - 0.5) * 0.015
+        c = COLOURS.get(det)
+        for dx, pre, mk, lab in ((-0.006, "rate_a", "o", label_a), (0.006, "rate_b", "s", label_b)):
+            ax0.errorbar(x + dx, g[pre], yerr=[g[pre] - g[f"{pre}_lo"], g[f"{pre}_hi"] - g[pre]], fmt=mk,
+                         color=c, mfc="none" if pre == "rate_b" else c, capsize=3, ms=5,
+                         label=f"{LABELS.get(det, det)}, {lab}")
+        ok = g["err_n"] > 0
+        ax1.errorbar(x[ok], g.loc[ok, "err_median_diff"],
+                     yerr=[g.loc[ok, "err_median_diff"] - g.loc[ok, "err_diff_lo"],
+                           g.loc[ok, "err_diff_hi"] - g.loc[ok, "err_median_diff"]],
+                     fmt="o", color=c, capsize=3, label=LABELS.get(det, det))
+    ax0.set_xlabel(x_label)
+    ax0.set_ylabel("detection rate (95 % Wilson CI)")
+    ax0.set_ylim(-0.03, 1.03)
+    ax0.grid(alpha=0.3)
+    ax0.legend(fontsize=7, loc="lower left")
+    ax0.set_title("Detection, paired frames", fontsize=10)
+    ax1.axhline(0, color="k", lw=0.8)
+    ax1.set_xlabel(x_label)
+    ax1.set_ylabel(f"corner RMSE, {label_a} minus {label_b} (px)")
+    ax1.grid(alpha=0.3)
+    ax1.legend(fontsize=7)
+    ax1.set_title("Corner error: median paired difference (95 % bootstrap CI)", fontsize=10)
+    return _save(fig, path)

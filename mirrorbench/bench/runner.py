@@ -177,7 +177,7 @@ def effects_enabled(scene) -> list[str]:
 
 
 def ensure_dataset(scene, cache_dir: Path, frames: int, spp: int, seed: int, pool: RendererPool | None = None,
-                   reuse_stale: bool = False) -> Path:
+                   reuse_stale: bool = False, reference: tuple | None = None) -> Path:
     """Render the point's dataset into the cache unless a complete one exists for the same config
     and the same rendering/ground-truth source (``cache/<scene>-<config key>-<code hash>/``).
     ``reuse_stale`` also accepts one rendered by older source (same config).
@@ -186,10 +186,14 @@ def ensure_dataset(scene, cache_dir: Path, frames: int, spp: int, seed: int, poo
     renders through :func:`mirrorbench.sensor.pipeline.render_realistic_dataset` (frames of one
     point form a sequence: auto-exposure lag, H.264 GOP); the key holds the whole scene, its
     ``sensor``/``video`` sections included, so every effect setting has its own dataset and a
-    scene with all of them off shares the clean one (the pipeline then gives the same bytes)."""
+    scene with all of them off shares the clean one (the pipeline then gives the same bytes).
+    ``reference``: (reference spp, margin px): the marker windows of every frame are rendered at the
+    reference spp (:class:`mirrorbench.bench.reference.ReferenceCropRenderer`)."""
     from mirrorbench.dataset import writer
 
     key = dataset_key(scene, frames, spp, seed)
+    if reference:
+        key = config_hash({"dataset": key, "reference_spp": int(reference[0]), "margin_px": float(reference[1])})
     code = dataset_code_hash()[:8]
     d = Path(cache_dir) / f"{scene.name}-{key}-{code}"
     if (d / ".complete").is_file():
@@ -201,6 +205,11 @@ def ensure_dataset(scene, cache_dir: Path, frames: int, spp: int, seed: int, poo
             return old[-1]
     d.parent.mkdir(parents=True, exist_ok=True)
     renderer = pool.get(scene) if pool is not None else None
+    if reference:
+        from mirrorbench.bench.reference import ReferenceCropRenderer
+        from mirrorbench.render.renderer import Renderer
+
+        renderer = ReferenceCropRenderer(renderer or Renderer(scene), scene, *reference)
     if effects_enabled(scene):
         from mirrorbench.sensor.pipeline import render_realistic_dataset
 
@@ -250,7 +259,7 @@ def run_experiment(exp: Experiment, out_dir, quick: bool = False, cache_dir=None
     if clean:
         base = base.with_overrides(dict(CLEAN_OVERRIDES))
     points = exp.points(quick)
-    frames_n, spp, seed = exp.n_frames(quick), exp.n_spp(quick), exp.seed
+    frames_n, spp, seed = exp.n_frames(quick), exp.n_spp(quick) or base.render.spp, exp.seed
     primary = exp.solvers[0]
     # Validate every point's scene before the first render.
     scenes = [point_scene(base, p, exp.source, exp.variants) for p in points]
@@ -267,7 +276,8 @@ def run_experiment(exp: Experiment, out_dir, quick: bool = False, cache_dir=None
         t0 = time.perf_counter()
         # A sweep over render.spp sets the spp per point (spp convergence).
         spp_pt = int(pt.get("render.spp", spp))
-        ds = ensure_dataset(sc, cache, frames_n, spp_pt, seed, pool, reuse_stale)
+        ref = (exp.reference_spp(quick), exp.reference.margin_px) if pt.get("reference") else None
+        ds = ensure_dataset(sc, cache, frames_n, spp_pt, seed, pool, reuse_stale, reference=ref)
         t_render += time.perf_counter() - t0
         manifest, gt = load_dataset(ds)
         datasets.append({"point": pi, "dataset": str(ds), "effects": effects_enabled(sc),

@@ -1,5 +1,11 @@
-"""The range report (``report = "range"``): maximum recognition distance of an upright marker
-(``range.csv`` and one plot per marker size)."""
+"""The range report (``report = "range"``): how far an upright marker is recognised, with an interval
+(``range.csv``, ``range_frames.csv`` and one plot per marker size).
+
+The limit is where the recognition rate falls through the experiment's ``success_threshold``:
+a logistic curve of rate vs distance fitted to every frame, with a percentile-bootstrap 95 %
+interval (:func:`mirrorbench.bench.analysis.range_limit`); the farthest distance whose Wilson lower
+bound still reaches the threshold is given next to it as the model-free check.
+"""
 
 from __future__ import annotations
 
@@ -7,59 +13,144 @@ import math
 
 import numpy as np
 
-from mirrorbench.bench import plots
-from mirrorbench.bench.analysis import max_range
-from mirrorbench.bench.markdown import METHOD_ROWS, fmt, md_table, setup_lines
+from mirrorbench.bench import paper, plots
+from mirrorbench.bench.analysis import frame_outcomes, range_limits
+from mirrorbench.bench.markdown import METHOD_ROWS, fmt, md_table, pvalue, rerun_line, setup_lines
+from mirrorbench.bench.results import scene_from_info
+from mirrorbench.errors import InputError
+
+X = "rig.distance_m"
+#: Bootstrap replicates per limit (fixed seed: the report rebuilds byte for byte).
+N_BOOT = 1000
+
+
+def _outcomes(info, frames):
+    import pandas as pd
+
+    oc = frame_outcomes(frames, ("point",))
+    pdf = pd.DataFrame([{"point": i, **p} for i, p in enumerate(info["points"])])
+    return oc.merge(pdf, on="point", how="left")
+
+
+def _limit_text(r, pre="") -> str:
+    m = r[f"{pre}method"]
+    if m == "logistic":
+        return (f"{r[f'{pre}max_distance_m']:.2f} m [{r[f'{pre}max_distance_ci_lo_m']:.2f}, "
+                f"{r[f'{pre}max_distance_ci_hi_m']:.2f}]")
+    if m == "separated":
+        return (f"between {r[f'{pre}max_distance_ci_lo_m']:.2f} and {r[f'{pre}max_distance_ci_hi_m']:.2f} m "
+                "(no frame in between)")
+    if m == "never fails":
+        return "beyond the sweep (never below the threshold)"
+    return "never recognised"
 
 
 def write(info, frames, poses, dets, pts, out):
-    import pandas as pd
 
-    thr = info["experiment"]["analysis"]["success_threshold"]
-    x = "rig.distance_m"
-    rng = max_range(pts, x, ("marker.side_m", "detector"), thr)
-    if "found_rate" in pts.columns:
-        loose = max_range(pts, x, ("marker.side_m", "detector"), thr, rate_col="found_rate")
-        keys = [c for c in ("marker.side_m", "detector") if c in rng.columns]
-        rng = rng.merge(loose[keys + ["max_distance_m", "uncertainty_m"]].rename(
-            columns={"max_distance_m": "max_distance_found_m", "uncertainty_m": "uncertainty_found_m"}), on=keys)
+    thr = float(info["experiment"]["analysis"]["success_threshold"])
+    if not 0 < thr < 1:
+        raise InputError(f"{out / 'run.json'}: analysis.success_threshold = {thr} (a range limit needs a rate "
+                         "strictly between 0 and 1)")
+    if X not in pts.columns:
+        raise InputError(f"{out / 'run.json'}: a range report needs a sweep over {X}")
+    oc = _outcomes(info, frames)
+    groups = [c for c in ("marker.side_m", "detector") if c in oc.columns]
+    strict = range_limits(oc, X, groups, thr, "success", n_boot=N_BOOT, seed=0)
+    loose = range_limits(oc, X, groups, thr, "found", n_boot=N_BOOT, seed=0)
+    names = {"d_limit_m": "max_distance_m", "ci_lo_m": "max_distance_ci_lo_m", "ci_hi_m": "max_distance_ci_hi_m"}
+    strict = strict.rename(columns=names)
+    loose = loose.rename(columns=names)
+    cols = ["max_distance_m", "max_distance_ci_lo_m", "max_distance_ci_hi_m", "method", "wilson_last_m", "gof_p"]
+    rng = strict.merge(loose[groups + cols].rename(columns={c: f"found_{c}" for c in cols}), on=groups)
     rng.to_csv(out / "range.csv", index=False, float_format="%.4g")
-    L = ["# Range study: maximum recognition distance", "", "## Setup", ""] + setup_lines(info) + [""]
-    L += ["The marker stands upright (perpendicular to the optical axis, facing the drone) and the distance is "
-          f"stepped out; a distance counts as recognised when the detection rate is at least {thr:g}. The "
-          "maximum distance is the midpoint between the last recognised distance and the first failure beyond "
-          "it, +/- half that gap (the sweep step). Paper (25 cm marker): 9 +/- 1 m OpenCV, 11 +/- 1 m with CRA.", ""]
-    def val(r, m="max_distance_m", u="uncertainty_m"):
-        if math.isfinite(r.get(u, math.nan)):
-            return f"{r[m]:.1f} +/- {r[u]:.1f} m"
-        return f"> {r['last_recognised_m']:.1f} m (never failed)" if math.isfinite(r[m]) else "never recognised"
+    vis = oc[oc["visible"]]
+    per = vis.groupby(groups + [X]).agg(n=("success", "size"), k_success=("success", "sum"),
+                                         k_found=("found", "sum")).reset_index()
+    per.to_csv(out / "range_frames.csv", index=False, float_format="%.4g")
 
+    fpp = sorted(set(int(v) for v in per["n"]))
+    fpp_txt = str(fpp[0]) if len(fpp) == 1 else f"{fpp[0]}-{fpp[-1]}"
+    steps = np.diff(sorted(set(per[X])))
+    L = ["# Range study: maximum recognition distance", "", "## Setup", ""] + setup_lines(info, pts) + [""]
+    L += ["The marker stands upright (perpendicular to the optical axis, facing the drone) and the distance is "
+          f"stepped out ({len(set(per[X]))} distances, steps {steps.min():g}-{steps.max():g} m, "
+          f"{fpp_txt} frames "
+          "with the marker in view per distance and detector). The **limit** is the distance where the "
+          f"recognition rate falls through {thr:g}: a logistic curve of rate vs distance is fitted to every frame "
+          "(binomial maximum likelihood), its crossing is the estimate, and the 95 % interval is the percentile "
+          f"bootstrap over {N_BOOT} resamples of each distance's frames. A curve uses all frames around the "
+          "transition, so its interval is not tied to the sweep step; the fit's deviance p-value says whether the "
+          "curve describes the points (a small p: read the points in `range_frames.csv`). The model-free check "
+          f"is the farthest distance whose 95 % Wilson lower bound still reaches {thr:g} (*demonstrated up to*). "
+          "*Strict*: all corners within tolerance; *found*: the marker located with corners within the loose "
+          "tolerance.", ""]
     rows = []
     for r in rng.to_dict("records"):
         side = r.get("marker.side_m", math.nan)
-        rows.append([f"{side*100:g} cm" if math.isfinite(side) else "-", METHOD_ROWS.get(r["detector"], r["detector"]),
-                     val(r), val(r, "max_distance_found_m", "uncertainty_found_m") if "max_distance_found_m" in r else "–",
-                     fmt(r["farthest_any_detection_m"], 0)])
-    L += [md_table(["marker", "detector", "max. distance (strict corners)", "max. distance (found, loose)",
-                     "farthest single detection (m)"], rows), ""]
-    g25 = rng[np.isclose(rng.get("marker.side_m", pd.Series(dtype=float)), 0.25)] if "marker.side_m" in rng else rng
-    if len(g25) == 2:
-        a = g25.set_index("detector")
-        if {"opencv", "opencv+cra"} <= set(a.index):
-            same = np.isclose(a.loc["opencv", "max_distance_m"], a.loc["opencv+cra", "max_distance_m"], equal_nan=True)
-            L += [f"For the 25 cm marker: OpenCV {val(a.loc['opencv'].to_dict())} (paper 9 +/- 1 m), OpenCV + CRA "
-                  f"{val(a.loc['opencv+cra'].to_dict())} (paper 11 +/- 1 m). " + (
-                      "CRA does not extend the range here, which is consistent with the paper's own CRA filter: its "
-                      "perimeter floor of 100 px (at 960 px width) is a 25 px square, and a 25 cm marker shrinks to "
-                      f"that at 917 px x 0.25 m / 25 px = {917 * 0.25 / 25:.1f} m (a contour that includes the white "
-                      "quiet zone is 14 % larger: about 10.5 m) -- so CRA cannot take over where OpenCV stops." if same else ""),
-                  ""]
+        rows.append([f"{side * 100:g} cm" if math.isfinite(side) else "-",
+                     METHOD_ROWS.get(r["detector"], r["detector"]), _limit_text(r),
+                     fmt(r["wilson_last_m"]) + " m" if math.isfinite(r["wilson_last_m"]) else "–",
+                     pvalue(r["gof_p"]) if r["method"] == "logistic" else "–",
+                     _limit_text(r, "found_"),
+                     fmt(r["farthest_any_detection_m"]) + " m" if math.isfinite(r["farthest_any_detection_m"]) else "–",
+                     f"{r['n_points']} x {r['min_frames_per_point']}"])
+    L += [md_table(["marker", "detector", "limit, strict [95 % CI]", "demonstrated up to (Wilson)",
+                    "fit deviance", "limit, found [95 % CI]", "farthest single detection", "points x frames"],
+                   rows), ""]
+    L += _paper_lines(info, rng, thr)
     for side, g in (pts.groupby("marker.side_m") if "marker.side_m" in pts.columns else [(None, pts)]):
-        f = f"range_rate_{int(round(side*1000)) if side else 0}mm.png"
-        plots.rate_vs(g, x, "distance camera -> marker (m)", out / f, ylim=(-0.03, 1.03),
-                      title=f"Detection rate vs distance, {side*100:g} cm marker" if side else "")
+        f = f"range_rate_{int(round(side * 1000)) if side else 0}mm.png"
+        fits = rng[np.isclose(rng["marker.side_m"], side)] if side else rng
+        plots.range_rate(g, fits, X, "distance camera -> marker (m)", out / f, thr,
+                         title=f"Detection rate vs distance, {side * 100:g} cm marker (95 % Wilson CI; "
+                               "limit with 95 % CI)" if side else "")
         L += [f"![range {side}]({f})", ""]
-    L += ["Files: `range.csv`, `points.csv`, `frames.parquet`.", ""]
+    L += ["Files: `range.csv` (limits, intervals, fit), `range_frames.csv` (successes / frames per distance), "
+          "`points.csv`, `frames.parquet`.", "", rerun_line(info), ""]
     return "\n".join(L)
 
 
+def _paper_lines(info, rng, thr) -> list[str]:
+    """The comparison with the paper's Section 3.1 claim and the CRA perimeter floor."""
+    from mirrorbench.detect.cra import CRAParams
+
+    side = paper.RANGE_MARKER_SIDE_M
+    g = rng[np.isclose(rng["marker.side_m"], side)] if "marker.side_m" in rng else rng
+    a = g.set_index("detector") if len(g) else None
+    if a is None or not {"opencv", "opencv+cra"} <= set(a.index):
+        return []
+    L = []
+    parts = []
+    for det in ("opencv", "opencv+cra"):
+        r = a.loc[det].to_dict()
+        pv, pu = paper.PAPER_RANGE_M[det]
+        inside = (r["method"] in ("logistic", "separated")
+                  and r["max_distance_ci_lo_m"] <= pv <= r["max_distance_ci_hi_m"])
+        parts.append(f"{METHOD_ROWS[det]} {_limit_text(r)} (paper {pv:g} +/- {pu:g} m; "
+                     + ("its value lies inside our interval" if inside else "its value lies outside our interval")
+                     + ")")
+    L.append(f"For the {side * 100:g} cm marker: " + "; ".join(parts) + f". The paper ({paper.RANGE_SOURCE}) gives "
+             "no sample size and no rule for its +/- and says the distance depends on lighting.")
+    r0, r1 = a.loc["opencv"], a.loc["opencv+cra"]
+    if r0["method"] in ("logistic", "separated") and r1["method"] in ("logistic", "separated"):
+        overlap = not (r1["max_distance_ci_lo_m"] > r0["max_distance_ci_hi_m"]
+                       or r1["max_distance_ci_hi_m"] < r0["max_distance_ci_lo_m"])
+        scene = scene_from_info(info)
+        cam = scene.camera_model()
+        width = cam.width
+        p_min = CRAParams().perimeter_min_px * width / 960.0
+        sq = p_min / 4.0
+        d_floor = cam.fx * side / sq
+        mk = scene.marker_model()
+        sheet = mk.sheet_side_m / mk.side_m
+        L.append("")
+        L.append(("CRA does not extend the range here (the two intervals overlap). " if overlap else
+                  f"CRA moves the limit by {r1['max_distance_m'] - r0['max_distance_m']:+.2f} m (the intervals do not "
+                  "overlap). ")
+                 + f"CRA's perimeter floor is {CRAParams().perimeter_min_px:g} px at 960 px width ({p_min:g} px at this "
+                 f"{width:g} px frame), a {sq:g} px square: a {side * 100:g} cm marker face-on shrinks to that at "
+                 f"fx x side / {sq:g} px = {cam.fx:.0f} px x {side:g} m / {sq:g} px = {d_floor:.2f} m, and a contour "
+                 f"that includes the white quiet zone ({(sheet - 1) * 100:.0f} % larger) at {d_floor * sheet:.2f} m"
+                 + (" -- beyond that CRA cannot take over, whatever OpenCV does." if overlap else "."))
+    L.append("")
+    return L

@@ -1,50 +1,215 @@
-"""The samples-per-pixel convergence report (``report = "spp_convergence"``)."""
+"""The samples-per-pixel convergence report (``report = "spp_convergence"``).
+
+Two designs, both PAIRED (the same poses and seeds under two render settings, so a frame's two
+outcomes differ only by the render noise):
+
+- ``[reference]``: every point rendered at the experiment's spp and as a reference whose marker
+  windows are rendered at the reference spp (:mod:`mirrorbench.bench.reference`); points carry
+  ``reference`` false / true;
+- a ``render.spp`` sweep: every spp against the experiment's ``analysis.reference_spp``.
+
+Detection: exact McNemar test on the discordant frames, the difference of rates with Newcombe's
+paired interval. Corner error: the corner RMSE of the same marker detected under both settings,
+Wilcoxon signed-rank test and a paired-bootstrap interval of the median difference. Writes
+``spp_convergence.csv`` (one row per comparison), plots and, when the run measured it,
+the noise budget table (``noise_budget.parquet`` -> ``noise_budget.csv``).
+"""
 
 from __future__ import annotations
 
+import math
+
+import numpy as np
+
 from mirrorbench.bench import plots
-from mirrorbench.bench.analysis import spp_convergence
-from mirrorbench.bench.markdown import fmt, md_table, setup_lines
+from mirrorbench.bench.analysis import frame_outcomes, paired_summary, with_points
+from mirrorbench.bench.markdown import (METHOD_ROWS, fmt, md_table, pvalue, rate_ci, rerun_line, setup_lines)
 from mirrorbench.errors import InputError
+
+#: Significance level of the paired tests.
+ALPHA = 0.05
+#: Bootstrap resamples of the median corner-error difference (fixed seed: byte-identical rebuilds).
+N_BOOT = 2000
+X = "rig.distance_m"
+NOISE_BUDGET = "noise_budget.parquet"
+
+
+def _tables(info, frames):
+    oc = with_points(frame_outcomes(frames, ("point",)), info)
+    fr = with_points(frames, info)
+    # the region a point shows the marker in (ground truth, whole marker): forward / mirror / both
+    views = (frames[frames["in_view"]].groupby("point")["view"].agg(lambda v: "+".join(sorted(set(v))))
+             .rename("region"))
+    oc = oc.merge(views, on="point", how="left").fillna({"region": "blind"})
+    fr = fr.merge(views, on="point", how="left").fillna({"region": "blind"})
+    return oc, fr
+
+
+def _span(values) -> str:
+    v = sorted(set(float(x) for x in values))
+    return f"{v[0]:g} m" if len(v) == 1 else f"{v[0]:g}-{v[-1]:g} m"
+
+
+def _det_row(r, label):
+    return [label, METHOD_ROWS.get(r["detector"], r["detector"]), r["n"],
+            rate_ci(r["rate_a"], r["rate_a_lo"], r["rate_a_hi"]), rate_ci(r["rate_b"], r["rate_b_lo"], r["rate_b_hi"]),
+            f"{r['diff']:+.3f} [{r['diff_lo']:+.3f}, {r['diff_hi']:+.3f}]", f"{r['n10']} / {r['n01']}",
+            pvalue(r["p_mcnemar"])]
+
+
+def _err_row(r, label):
+    if not r["err_n"]:
+        return [label, METHOD_ROWS.get(r["detector"], r["detector"]), 0, "–", "–", "–", "–"]
+    return [label, METHOD_ROWS.get(r["detector"], r["detector"]), r["err_n"], f"{r['err_median_a']:.3f}",
+            f"{r['err_median_b']:.3f}",
+            f"{r['err_median_diff']:+.3f} [{r['err_diff_lo']:+.3f}, {r['err_diff_hi']:+.3f}]", pvalue(r["err_p_wilcoxon"])]
+
+
+DET_HDR = ["point", "detector", "pairs", "rate, {a} [95 % CI]", "rate, {b} [95 % CI]", "difference [95 % CI]",
+           "only {a} / only {b}", "exact McNemar"]
+ERR_HDR = ["point", "detector", "pairs (both correct)", "median corner RMSE, {a} (px)",
+           "median corner RMSE, {b} (px)", "median difference [95 % CI] (px)", "Wilcoxon signed-rank"]
+
+
+def _significant(r) -> bool:
+    return (r["p_mcnemar"] < ALPHA) or (r["err_n"] > 0 and math.isfinite(r["err_p_wilcoxon"])
+                                         and r["err_p_wilcoxon"] < ALPHA)
 
 
 def write(info, frames, poses, dets, pts, out):
-    ref = info["experiment"]["analysis"]["reference_spp"]
-    x = "render.spp"
-    if x not in pts.columns:
-        raise InputError("an spp_convergence report needs a sweep over render.spp")
-    present = sorted(set(pts[x]))
-    ref_note = ""
-    if ref not in present:
-        ref_note = (f"(The configured {ref}-spp reference was not rendered in this run -- `--quick`? -- so the "
-                    f"highest rendered spp, {present[-1]:g}, is the reference.)")
-        ref = present[-1]
-    tab, conv = spp_convergence(frames, pts, ref, x)
-    tab.to_csv(out / "spp_convergence.csv", index=False, float_format="%.4g")
-    others = [c for c in pts.columns if c.count(".") and c != x]
-    L = ["# Samples-per-pixel convergence", "", "## Setup", ""] + setup_lines(info) + [""]
-    L += [f"Each spp is compared with the {ref}-spp reference at the same point and detector: the detection "
-          "rates' 95 % Wilson intervals must overlap, and so must the 95 % t-intervals of the mean corner RMSE "
-          "of correct detections. The converged spp is the lowest from which every higher spp also matches.", ""]
-    if tab.empty:
-        L += ["**No result: the reference detects nothing at any point, so the comparison is uninformative.**", ""]
+    L = ["# Samples-per-pixel convergence", "", "## Setup", ""] + setup_lines(info, pts) + [""]
+    if "reference" in pts.columns:
+        body, tab = _reference_design(info, frames, pts, out)
+    elif "render.spp" in pts.columns:
+        body, tab = _spp_sweep(info, frames, pts, out)
     else:
-        L += [f"**Result: the lowest converged spp is {conv}** (points where the reference detects nothing are "
-              "left out)." if conv is not None else "**No spp below the reference matches it everywhere.**", ""]
-    if ref_note:
-        L += [ref_note, ""]
-    if not tab.empty:
-        L += [md_table(list(tab.columns), [[fmt(v, 3) if isinstance(v, float) else v for v in r]
-                                            for r in tab.itertuples(index=False)]), ""]
-    groups = pts.groupby(others, sort=True) if others else [((), pts)]
-    for kv, g in groups:
-        kv = kv if isinstance(kv, tuple) else (kv,)
-        tag = "_".join(f"{c.split('.')[-1]}{v:g}" for c, v in zip(others, kv))
-        label = ", ".join(f"{c} = {v:g}" for c, v in zip(others, kv))
-        f = f"spp_rate{'_' + tag if tag else ''}.png"
-        plots.rate_vs(g, x, "samples per pixel", out / f, ylim=(-0.03, 1.03), xlog=True,
-                      title=f"Detection rate vs spp{' (' + label + ')' if label else ''}")
-        L += [f"![rate vs spp {label}]({f})", ""]
+        raise InputError(f"{out / 'run.json'}: an spp_convergence report needs a [reference] section or a "
+                         "render.spp sweep in the experiment")
+    tab.to_csv(out / "spp_convergence.csv", index=False, float_format="%.6g")
+    L += body
+    L += _noise_budget(out)
+    L += ["Files: `spp_convergence.csv` (every paired comparison: counts, rates, intervals, p-values), "
+          "`points.csv`, `frames.parquet`" + (", `noise_budget.csv`" if (out / NOISE_BUDGET).is_file() else "")
+          + ".", "", rerun_line(info), ""]
     return "\n".join(L)
 
 
+def _reference_design(info, frames, pts, out):
+    oc, fr = _tables(info, frames)
+    ref_spp = info["experiment"]["reference"]["spp"]
+    if info.get("quick") and info["experiment"]["quick"].get("reference_spp"):
+        ref_spp = info["experiment"]["quick"]["reference_spp"]
+    spp = info["spp"]
+    margin = info["experiment"]["reference"]["margin_px"]
+    a = f"{spp} spp"
+    per = paired_summary(oc, fr, ["region", X], "reference", False, True, n_boot=N_BOOT)
+    pooled = paired_summary(oc, fr, ["region"], "reference", False, True, n_boot=N_BOOT)
+    import pandas as pd
+
+    tab = pd.concat([per.assign(pooled=False), pooled.assign(pooled=True)], ignore_index=True)
+    L = [f"Every point is rendered twice with the same poses and seeds: at the default {spp} samples per pixel, "
+         f"and as a **reference** whose marker windows (the printed sheet in each view that sees it, plus "
+         f"{margin:g} px) are rendered at {ref_spp} spp and composited into the same default frame; both then go "
+         "through the same sensor, link and detectors (`mirrorbench/bench/reference.py` says why the window "
+         "suffices). A frame pair therefore differs only in the render noise on and around the marker. "
+         "Detection: exact McNemar test on the discordant pairs, difference of rates with Newcombe's paired 95 % "
+         "interval. Corner error: pairs where both frames detect the same marker correctly, Wilcoxon signed-rank "
+         f"test and a paired-bootstrap 95 % interval ({N_BOOT} resamples) of the median difference "
+         f"({a} minus reference). Tests at the {ALPHA:g} level, uncorrected; the pooled rows are the headline.", ""]
+    L += ["## Result", ""]
+    for r in pooled.to_dict("records"):
+        dists = _span(oc.loc[oc["region"] == r["region"], X])
+        sig = _significant(r)
+        L.append(f"- **{r['region']} view, {dists}, {METHOD_ROWS.get(r['detector'], r['detector'])}**: detection "
+                 f"{rate_ci(r['rate_a'], r['rate_a_lo'], r['rate_a_hi'])} at {a} vs "
+                 f"{rate_ci(r['rate_b'], r['rate_b_lo'], r['rate_b_hi'])} for the reference over {r['n']} pairs "
+                 f"(difference {r['diff']:+.3f} [{r['diff_lo']:+.3f}, {r['diff_hi']:+.3f}], McNemar "
+                 f"{pvalue(r['p_mcnemar'])}); corner RMSE "
+                 + (f"median difference {r['err_median_diff']:+.3f} px [{r['err_diff_lo']:+.3f}, {r['err_diff_hi']:+.3f}] "
+                    f"over {r['err_n']} pairs (Wilcoxon {pvalue(r['err_p_wilcoxon'])})" if r["err_n"] else
+                    "not comparable (no pair detected in both)")
+                 + (f": **a significant difference at the {ALPHA:g} level**." if sig else
+                    f": no significant difference at the {ALPHA:g} level."))
+    L += ["", "## Detection, paired", "",
+          md_table([h.format(a=a, b="reference") for h in DET_HDR],
+                   [_det_row(r, f"{r['region']} {r[X]:g} m") for r in per.to_dict("records")]
+                   + [_det_row(r, f"**{r['region']}, pooled**") for r in pooled.to_dict("records")]), "",
+          "## Corner error, paired", "",
+          md_table([h.format(a=a, b="reference") for h in ERR_HDR],
+                   [_err_row(r, f"{r['region']} {r[X]:g} m") for r in per.to_dict("records")]
+                   + [_err_row(r, f"**{r['region']}, pooled**") for r in pooled.to_dict("records")]), ""]
+    f = plots.paired_rates(per, X, "distance camera -> marker (m)", out / "spp_paired.png", a, "reference")
+    L += [f"![paired default vs reference]({f.name})", ""]
+    return L, tab
+
+
+def _spp_sweep(info, frames, pts, out):
+    oc, fr = _tables(info, frames)
+    ref = info["experiment"]["analysis"]["reference_spp"]
+    present = sorted(set(int(v) for v in pts["render.spp"]))
+    note = []
+    if ref not in present:
+        note = [f"(The configured {ref}-spp reference was not rendered in this run -- `--quick`? -- so the highest "
+                f"rendered spp, {present[-1]}, is the reference.)", ""]
+        ref = present[-1]
+    others = [c for c in ("region", X) if c in oc.columns]
+    rows = []
+    for s in present:
+        if s == ref:
+            continue
+        t = paired_summary(oc, fr, others, "render.spp", s, ref, n_boot=N_BOOT)
+        rows.append(t.assign(spp=s))
+    import pandas as pd
+
+    tab = pd.concat(rows, ignore_index=True) if rows else pd.DataFrame()
+    L = [f"Each spp is compared with the {ref}-spp render of the same poses and seeds (paired): exact McNemar test "
+         "of detection, Wilcoxon signed-rank test of the corner RMSE of markers detected correctly in both, each "
+         f"with its 95 % interval; tests at the {ALPHA:g} level, uncorrected. Not significant is not the same as "
+         "equal: read the intervals.", ""] + note
+    L += ["## Result", ""]
+    if tab.empty:
+        L += ["**No comparison: only one spp was rendered.**", ""]
+    else:
+        sig = tab.apply(_significant, axis=1)
+        ok = {s: not sig[tab["spp"] == s].any() for s in sorted(set(tab["spp"]))}
+        conv = next((s for i, s in enumerate(sorted(ok)) if all(ok[t] for t in sorted(ok)[i:])), None)
+        L += [(f"**The lowest spp from which no paired test differs from the {ref}-spp render at the {ALPHA:g} level "
+               f"is {conv}**" if conv is not None else
+               f"**Every spp below {ref} differs significantly from it somewhere**")
+              + f" ({len(tab)} comparisons of {len(set(tab['detector']))} detectors at "
+              f"{len(set(tab[X])) if X in tab else 1} distances; {int(sig.sum())} significant).", ""]
+        lab = lambda r: f"{int(r['spp'])} spp, {r['region']} {r[X]:g} m"  # noqa: E731
+        L += ["## Detection, paired", "",
+              md_table([h.format(a="spp", b="reference") for h in DET_HDR],
+                       [_det_row(r, lab(r)) for r in tab.to_dict("records")]), "",
+              "## Corner error, paired", "",
+              md_table([h.format(a="spp", b="reference") for h in ERR_HDR],
+                       [_err_row(r, lab(r)) for r in tab.to_dict("records")]), ""]
+    groups = [c for c in pts.columns if c.count(".") and c != "render.spp"]
+    for kv, g in (pts.groupby(groups, sort=True) if groups else [((), pts)]):
+        kv = kv if isinstance(kv, tuple) else (kv,)
+        tag = "_".join(f"{c.split('.')[-1]}{v:g}" for c, v in zip(groups, kv))
+        label = ", ".join(f"{c} = {v:g}" for c, v in zip(groups, kv))
+        f = f"spp_rate{'_' + tag if tag else ''}.png"
+        plots.rate_vs(g, "render.spp", "samples per pixel", out / f, ylim=(-0.03, 1.03), xlog=True,
+                      title=f"Detection rate vs spp{' (' + label + ')' if label else ''}, 95 % Wilson CI")
+        L += [f"![rate vs spp {label}]({f})", ""]
+    return L, tab
+
+
+def _noise_budget(out) -> list[str]:
+    """The noise budget the run measured (``noise_budget.parquet``, one row per image region)."""
+    import pandas as pd
+
+    p = out / NOISE_BUDGET
+    if not p.is_file():
+        return ["## Noise budget", "",
+                f"Not measured in this run (no `{NOISE_BUDGET}`: `mirrorbench run` writes it when the code has "
+                "`mirrorbench.sensor.noise_budget`).", ""]
+    nb = pd.read_parquet(p)
+    nb.to_csv(out / "noise_budget.csv", index=False, float_format="%.6g")
+    cells = [[fmt(v, 4) if isinstance(v, (float, np.floating)) else v for v in r] for r in nb.itertuples(index=False)]
+    return ["## Noise budget", "",
+            "Render noise per image region (two seeds, linear light) next to the sensor model's noise at the same "
+            "pixels (`mirrorbench.sensor.noise_budget`), measured by the run at the points named in the table.", "",
+            md_table(list(nb.columns), cells), ""]

@@ -9,8 +9,10 @@ import math
 import numpy as np
 
 from mirrorbench.bench import plots, scoring
-from mirrorbench.bench.analysis import side_px, table1_geometry_search
-from mirrorbench.bench.markdown import METHOD_ROWS, effects, effects_phrase, fmt, md_table, setup_lines
+from mirrorbench.bench.analysis import drop_off, side_px, table1_geometry_search
+from mirrorbench.bench.markdown import (METHOD_ROWS, effects, effects_phrase, fmt, md_table, rate_ci, rerun_line,
+                                       setup_lines, wilson_text)
+from mirrorbench.bench import paper
 from mirrorbench.bench.paper import PAPER_DISTANCES_CM, PAPER_TABLE1
 from mirrorbench.bench.results import scene_from_info
 from mirrorbench.errors import InputError
@@ -37,9 +39,6 @@ def write(info, frames, poses, dets, pts, out):
 
     eff = layout("effective_rate_fps")
     rate = layout("detection_rate")
-    if "found_corner_rmse_px" in frames.columns:
-        v = frames.loc[frames["found"] & frames["detector"].isin(["opencv", "opencv+cra"]), "found_corner_rmse_px"]
-        info["_frames"] = float(v.median()) if len(v) else None
     eff.to_csv(out / "table1.csv", index=False, float_format="%.2f")
     rate.to_csv(out / "table1_detection_rate.csv", index=False, float_format="%.3f")
 
@@ -87,46 +86,72 @@ def write(info, frames, poses, dets, pts, out):
                 for k, v in PAPER_TABLE1.items()}
     plots.detection_plots(pts, info, out, "distance_cm", "horizontal distance camera -> marker centre (cm)", 1.0,
                 reference_eff=ref_eff, reference_rate=ref_rate)
-    return _table1_readme(info, pts, eff, rate, views, grid, nominal, nom, cov, dist_cm, frames)
+    return _readme(info, pts, eff, rate, views, grid, nominal, nom, cov, dist_cm, frames, scene)
 
 
-def _table1_readme(info, pts, eff, rate, views, grid, nominal, nom, cov, dist_cm, frames=None):
+EFFECT_NAMES = {"sensor": "sensor noise and exposure", "video": "H.264 compression", "motion": "motion blur"}
+
+
+def _lens_phrase(scene) -> str:
+    cam = scene.camera_model()
+    if cam.aperture_radius_m > 0:
+        return (f"thin lens with aperture radius {cam.aperture_radius_m * 1000:.2f} mm focused at "
+                f"{cam.focus_distance_m:.2f} m")
+    return "pinhole (no defocus)"
+
+
+def _list(items) -> str:
+    items = list(items)
+    return ", ".join(items[:-1]) + (" and " if len(items) > 1 else "") + (items[-1] if items else "")
+
+
+def _readme(info, pts, eff, rate, views, grid, nominal, nom, cov, dist_cm, frames, scene):
+    dets = [d for d in ("opencv+cra", "opencv") if d in set(pts["detector"])]
+    eff_on = effects(info)
+    missing = [EFFECT_NAMES[e] for e in ("sensor", "video", "motion") if e not in eff_on]
+    n_paper = len(PAPER_DISTANCES_CM)
     L = ["# Table 1 reproduction: marker recognition vs distance", ""]
     L += ["## Setup", "",
-          "The paper (Cheng et al., *Sensors* 2024, 24, 6889, Section 4.1) fixes the Tello on a tripod with "
-          "its camera 150 cm above the floor, lays the 25 cm nested marker flat on the floor and steps the "
-          "horizontal distance from 160 cm to 420 cm every 20 cm, reporting the *average frame rate of "
-          "successful recognition* over 30 s for OpenCV ArUco alone and OpenCV fused with the contour "
-          "recognition algorithm (CRA). We render that rig with Mitsuba (the Tello intrinsics and distortion, "
-          "thin lens, the 30 deg mirror as real geometry) and score each frame against exact ground truth.", ""]
-    L += setup_lines(info) + [""]
+          f"The paper ({paper.CITATION}, {paper.TABLE1_SOURCE}) fixes the Tello on a tripod with its camera "
+          f"{paper.TABLE1_CAMERA_HEIGHT_CM:g} cm above the floor, lays the {paper.TABLE1_MARKER_SIDE_CM:g} cm nested "
+          f"marker flat on the floor and steps the horizontal distance from {PAPER_DISTANCES_CM[0]} cm to "
+          f"{PAPER_DISTANCES_CM[-1]} cm every {paper.TABLE1_STEP_CM:g} cm, reporting the *average frame rate of "
+          f"successful recognition* over {paper.TABLE1_WINDOW_S:g} s for OpenCV ArUco alone and OpenCV fused with "
+          "the contour recognition algorithm (CRA). We render that rig with Mitsuba (the Tello intrinsics and "
+          f"distortion, {_lens_phrase(scene)}, the {scene.mirror.tilt_deg:g} deg mirror as real geometry) and "
+          "score each frame against exact ground truth.", ""]
+    L += setup_lines(info, pts) + [""]
     L += ["A frame is a *success* when at least one marker (outer or inner) is detected with all four corners "
-          "within max(2 px, 5 % of the marker side) of the ground truth in the right view. The *detection "
-          "rate* is successes / frames in which the ground truth puts the whole marker inside some view "
-          "(95 % Wilson interval); the *effective recognition rate* (`table1.csv`) is successes per second of "
-          "processing (CPU time of the detector + the first solver, one frame at a time, on this machine: CPU "
-          "rather than wall time because other jobs share the machine; `proc_wall_s` in `frames.parquet` has the "
-          "wall time), the paper's metric. "
-          "Distances where no view sees the marker are **flagged as blind** (empty cells), not scored as misses.",
-          ""]
+          f"within max({scoring.MIN_TOL_PX:g} px, {scoring.REL_TOL * 100:g} % of the marker side) of the ground truth in "
+          "the right view. The *detection rate* is successes / frames in which the ground truth puts the whole "
+          "marker inside some view, with its 95 % Wilson interval; the *effective recognition rate* (`table1.csv`) "
+          "is successes per second of processing (CPU time of the detector + the first solver, one frame at a "
+          "time, on this machine: CPU rather than wall time because other jobs share the machine; `proc_wall_s` "
+          "in `frames.parquet` has the wall time), the paper's metric. Distances where no view sees the marker "
+          "are **flagged as blind** (empty cells), not scored as misses.", ""]
     # Results table
     L += ["## Results", ""]
     hdr = ["distance"] + [f"{d} cm" for d in dist_cm]
     rows = [["views (ground truth)"] + [("**blind**" if b else v) for v, b in zip(views["views_gt"], views["blind"])]]
     if cov is not None:
         rows.append(["view of the centre (model)"] + list(views["centre_view_model"]))
-    found = None
+    rows.append(["frames with the marker in view (n)"] + [str(int(v)) for v in views["n_visible_frames"]])
+    by = {det: pts[pts["detector"] == det].set_index("distance_cm") for det in dets}
+    for det in dets:
+        g = by[det]
+        rows.append([f"{METHOD_ROWS[det]}: effective rate (fps)"]
+                    + [("–" if g.loc[d, "blind"] else fmt(g.loc[d, "effective_rate_fps"], 1)) for d in dist_cm])
+    for det in dets:
+        g = by[det]
+        rows.append([f"{METHOD_ROWS[det]}: detection rate [95 % CI]"]
+                    + [("–" if g.loc[d, "blind"] else rate_ci(g.loc[d, "detection_rate"], g.loc[d, "rate_ci_lo"],
+                                                              g.loc[d, "rate_ci_hi"])) for d in dist_cm])
     if "found_rate" in pts.columns:
-        found = rate.copy()
-        for r_i, det in enumerate([d for d in ("opencv+cra", "opencv") if d in set(pts["detector"])]):
-            g = pts[pts["detector"] == det].set_index("distance_cm")
-            for d in dist_cm:
-                found.loc[r_i, f"{d} cm"] = np.nan if g.loc[d, "blind"] else g.loc[d, "found_rate"]
-    for df, what, nd in ((eff, "effective rate (fps)", 1), (rate, "detection rate", 2),
-                         *(((found, "found rate (loose)", 2),) if found is not None else ())):
-        for r in df.to_dict("records"):
-            rows.append([f"{r['method']}: {what}"] + [fmt(r[c], nd) if isinstance(r[c], float) else r[c]
-                                                     for c in hdr[1:]])
+        for det in dets:
+            g = by[det]
+            rows.append([f"{METHOD_ROWS[det]}: found rate (loose) [95 % CI]"] + [
+                ("–" if g.loc[d, "blind"] else wilson_text(round(g.loc[d, "found_rate"] * g.loc[d, "n_visible"]),
+                                                           g.loc[d, "n_visible"]).split(" = ")[1]) for d in dist_cm])
     for k, v in PAPER_TABLE1.items():
         pv = dict(zip(PAPER_DISTANCES_CM, v))
         rows.append([f"paper, {k} (fps)"] + [fmt(pv.get(d, math.nan), 1) for d in dist_cm])
@@ -139,6 +164,8 @@ def _table1_readme(info, pts, eff, rate, views, grid, nominal, nom, cov, dist_cm
 
     # Comparison
     L += ["## Comparison with the paper", ""]
+    pa = dict(zip(PAPER_DISTANCES_CM, PAPER_TABLE1["OpenCV + CRA"]))
+    pb = dict(zip(PAPER_DISTANCES_CM, PAPER_TABLE1["OpenCV"]))
     blind_cm = [d for d, b in zip(views["distance_cm"], views["blind"]) if b]
     part = [d for d, n, t, b in zip(views["distance_cm"], views["n_visible_frames"], views["n_frames"], views["blind"])
             if not b and n < t]
@@ -149,27 +176,33 @@ def _table1_readme(info, pts, eff, rate, views, grid, nominal, nom, cov, dist_cm
                  f"the floor from {a*100:.0f} cm to {b*100:.0f} cm in neither view (the top view ends, the "
                  "forward view has not begun).")
     if blind_cm:
+        pvals = [v for d in blind_cm if d in pa for v in (pa[d], pb[d])]
         L.append(f"- The ground truth confirms it: at {', '.join(f'{d} cm' for d in blind_cm)} no view contains "
-                 "the whole marker in any frame, so nothing can be recognised there, whatever the detector. The "
-                 "paper reports > 70 fps at these distances, so its rig cannot have had this geometry.")
+                 "the whole marker in any frame, so nothing can be recognised there, whatever the detector."
+                 + (f" The paper reports {min(pvals):.1f}-{max(pvals):.1f} fps at "
+                    f"{'these distances' if all(d in pa for d in blind_cm) else 'those of them in its Table 1'} "
+                    "(both methods), so its rig cannot have had this geometry." if pvals else ""))
     if part:
         L.append(f"- Partly visible (some frames only, the marker straddling an image or view edge): "
                  f"{', '.join(f'{d} cm' for d in part)}.")
     if nom["all_seen"]:
-        L.append("- The nominal geometry sees the marker at every paper distance.")
+        L.append(f"- The nominal geometry sees the marker at every one of the paper's {n_paper} distances.")
     else:
-        L.append(f"- Over the paper's 14 distances the nominal geometry sees the whole marker at "
-                 f"{nom['frac_seen']*14:.0f}; unseen: {nom['unseen_cm']} cm.")
+        L.append(f"- Over the paper's {n_paper} distances the nominal geometry sees the whole marker at "
+                 f"{round(nom['frac_seen'] * n_paper)}; unseen: {nom['unseen_cm']} cm.")
     ok = grid[grid["all_seen"] & grid["top_view"]]
     degenerate = grid[grid["all_seen"] & ~grid["top_view"]]
+    span = f"{PAPER_DISTANCES_CM[0]}-{PAPER_DISTANCES_CM[-1]} cm"
     if len(ok):
         at_h = ok[np.isclose(ok["height_m"], nominal["height_m"])]
         show = (at_h if len(at_h) else ok).copy()
         show["dev"] = (show["pitch_deg"] - nominal["pitch_deg"]).abs() + (show["tilt_deg"] - nominal["tilt_deg"]).abs()
         show = show.sort_values(["dev", "pitch_deg"]).head(6)
-        L.append("- **Where Table 1 is geometrically possible** (every 160-420 cm distance puts the whole marker in "
+        L.append(f"- **Where Table 1 is geometrically possible** (every {span} distance puts the whole marker in "
                  "some view AND the mirror still gives a top view; optics model, `geometry_search.csv`, "
-                 "`geometry_search.png`; views per distance 160..420 cm: f forward, m top, b both): " +
+                 f"`geometry_search.png`; views per distance {PAPER_DISTANCES_CM[0]}..{PAPER_DISTANCES_CM[-1]} cm: "
+                 f"f forward, m top, b both; {len(ok)} of {len(grid)} searched combinations, the {len(show)} nearest "
+                 "the nominal shown): " +
                  "; ".join(f"pitch {r.pitch_deg:g} deg, mirror {r.tilt_deg:g} deg, height {r.height_m*100:g} cm "
                            f"(`{r.views}`)" for r in show.itertuples()) + ".")
         if not len(at_h):
@@ -177,106 +210,134 @@ def _table1_readme(info, pts, eff, rate, views, grid, nominal, nom, cov, dist_cm
                      "another height.")
     else:
         L.append("- No searched combination of pitch, mirror tilt and height (with a working top view) sees the "
-                 "marker at all 14 distances.")
+                 f"marker at all {n_paper} distances.")
     if len(degenerate):
-        L.append(f"- {len(degenerate)} searched combinations see all 14 distances only because the camera pitches at "
-                 "least as steeply as the mirror is tilted, so the mirror shows no floor at all (no top view): not the paper's "
-                 "system, excluded above.")
+        L.append(f"- {len(degenerate)} searched combinations see all {n_paper} distances only because the camera "
+                 "pitches at least as steeply as the mirror is tilted, so the mirror shows no floor at all (no top "
+                 "view): not the paper's system, excluded above.")
     L.append("")
     L.append("![geometry search](geometry_search.png)")
     L.append("")
 
     # Rates where visible
     vis = pts[~pts["blind"]]
-    for det in ("opencv+cra", "opencv"):
+    for det in dets:
         g = vis[vis.detector == det]
         if len(g):
-            L.append(f"- {METHOD_ROWS[det]}: where the marker is visible, mean detection rate "
-                     f"{g['detection_rate'].mean():.2f} (range {g['detection_rate'].min():.2f}-"
-                     f"{g['detection_rate'].max():.2f}); processing {g['processing_fps'].median():.1f} fps median; "
-                     f"effective {g['effective_rate_fps'].mean():.1f} fps mean.")
+            k, n = int(g["n_success"].sum()), int(g["n_visible"].sum())
+            L.append(f"- {METHOD_ROWS[det]}: over the {len(g)} distances where the marker is visible, "
+                     f"{wilson_text(k, n)} of the visible frames succeed (per distance "
+                     f"{g['detection_rate'].min():.2f}-{g['detection_rate'].max():.2f}); processing "
+                     f"{g['processing_fps'].median():.1f} fps median; effective {g['effective_rate_fps'].mean():.1f} "
+                     "fps mean.")
     if "found_rate" in vis.columns and len(vis):
         gap = vis["found_rate"] - vis["detection_rate"]
         if gap.max() > 0:
-            fr = info.get("_frames")
+            fr = None
+            if "found_corner_rmse_px" in frames.columns:
+                v = frames.loc[frames["found"] & frames["detector"].isin(dets), "found_corner_rmse_px"]
+                fr = (float(v.median()), len(v)) if len(v) else None
+            k_f = int(round((vis["found_rate"] * vis["n_visible"]).sum()))
+            k_s = int(vis["n_success"].sum())
+            n_v = int(vis["n_visible"].sum())
             L.append(f"- **Located but imprecise.** With the loose criterion (all corners within "
-                     f"{scoring.FOUND_REL_TOL:.0%} of the side, the marker merely *found*, closer to what the paper "
-                     f"could count without ground truth) the rate is {vis['found_rate'].mean():.2f} on average vs "
-                     f"{vis['detection_rate'].mean():.2f} strict, up to {gap.max():.2f} more at one distance: those "
-                     "frames decode the marker but put a corner further than max(2 px, 5 % of the side) from the "
-                     "truth." + (f" Median corner RMSE of found detections: {fr:.2f} px." if fr else ""))
+                     f"{scoring.FOUND_REL_TOL * 100:g} % of the side, the marker merely *found*, closer to what the paper "
+                     f"could count without ground truth) {wilson_text(k_f, n_v)} of the visible frame x detector "
+                     f"pairs count, vs {wilson_text(k_s, n_v)} strict, up to {gap.max():.2f} more at one distance: "
+                     f"those frames decode the marker but put a corner further than max({scoring.MIN_TOL_PX:g} px, "
+                     f"{scoring.REL_TOL * 100:g} % of the side) from the truth."
+                     + (f" Median corner RMSE of found detections: {fr[0]:.2f} px (n = {fr[1]})." if fr else ""))
     a = vis[vis.detector == "opencv+cra"].set_index("distance_cm")
     b = vis[vis.detector == "opencv"].set_index("distance_cm")
     common = sorted(set(a.index) & set(b.index))
     if common:
+        from mirrorbench.bench.analysis import frame_outcomes, paired_detection
+
         gain = float(np.mean([a.loc[d, "effective_rate_fps"] - b.loc[d, "effective_rate_fps"] for d in common]))
-        rgain = float(np.mean([a.loc[d, "detection_rate"] - b.loc[d, "detection_rate"] for d in common]))
-        pa = dict(zip(PAPER_DISTANCES_CM, PAPER_TABLE1["OpenCV + CRA"]))
-        pb = dict(zip(PAPER_DISTANCES_CM, PAPER_TABLE1["OpenCV"]))
-        pgain = float(np.mean([pa[d] - pb[d] for d in common if d in pa])) if any(d in pa for d in common) else math.nan
-        rec = int(sum(a.loc[d, "n_success"] - b.loc[d, "n_success"] for d in common))
-        n_vis = int(sum(a.loc[d, "n_visible"] for d in common))
-        L.append(f"- **CRA's gain.** Over the visible distances CRA adds {rgain:+.2f} to the detection rate "
-                 f"({rec:+d} successful frames of {n_vis}) and {gain:+.1f} fps to the effective rate (paper, same "
-                 f"distances: {pgain:+.1f} fps; over all its distances +12.55 fps). " + (
+        oc = frame_outcomes(frames, ("point",))
+        oc = oc[oc["visible"]]
+        pa_pts = set(a.loc[common, "point"])
+        fa = oc[(oc.detector == "opencv+cra") & oc.point.isin(pa_pts)].set_index(["point", "frame"])["success"]
+        fb = oc[(oc.detector == "opencv") & oc.point.isin(pa_pts)].set_index(["point", "frame"])["success"]
+        both = fa.index.intersection(fb.index)
+        pr = paired_detection(fa.loc[both].to_numpy(), fb.loc[both].to_numpy())
+        in_paper = [d for d in common if d in pa]
+        pgain = float(np.mean([pa[d] - pb[d] for d in in_paper])) if in_paper else math.nan
+        pgain_all = float(np.mean([pa[d] - pb[d] for d in PAPER_DISTANCES_CM]))
+        rec = pr["n10"] - pr["n01"]
+        L.append(f"- **CRA's gain.** Over the visible distances CRA changes the detection rate by {pr['diff']:+.2f} "
+                 f"(95 % CI {pr['diff_lo']:+.2f} to {pr['diff_hi']:+.2f}, paired over the same {pr['n']} frames: "
+                 f"{pr['n10']} frames only the fused detector gets, {pr['n01']} only OpenCV; exact McNemar "
+                 f"{_p(pr['p_mcnemar'])}) and the effective rate by {gain:+.1f} fps (paper, same distances: "
+                 + (f"{pgain:+.1f} fps" if in_paper else "none in its table")
+                 + f"; over all its distances {pgain_all:+.2f} fps, stated as +{paper.PAPER_CRA_GAIN_FPS:g} fps). " + (
                      ("CRA runs only when OpenCV returns nothing, and here most of OpenCV's misses are decoded markers "
                       "whose corners fall outside the tolerance (found rate "
                       f"{b['found_rate'].mean():.2f} vs strict {b['detection_rate'].mean():.2f}), which CRA does not "
                       "revisit" if "found_rate" in b.columns and b["found_rate"].mean() - b["detection_rate"].mean()
                       >= 0.5 * (1 - b["detection_rate"].mean()) > 0 else
                       "CRA runs only when OpenCV returns nothing, and on these renders that is rare where the whole "
-                      "marker is in view, so there is little for CRA to recover") if rec <= max(1, 0.05 * n_vis) else
-                     "CRA recovers frames OpenCV misses, as in the paper") +
+                      "marker is in view, so there is little for CRA to recover") if pr["p_mcnemar"] >= 0.05 or rec <= 0
+                     else "CRA recovers frames OpenCV misses, as in the paper") +
                  "; the effective-rate difference also carries CRA's extra cost per frame "
                  f"({1000 * (a['time_per_frame_s'].mean() - b['time_per_frame_s'].mean()):+.1f} ms on this machine).")
-        far = [d for d in common if d >= 380]
+        # the far end: our distances from where the paper's rate falls below half its best
+        p_drop = {k: drop_off(np.array(PAPER_DISTANCES_CM), np.array(v)) for k, v in PAPER_TABLE1.items()}
+        start = min(p_drop.values())
+        far = [d for d in common if d >= start]
         if far:
             low = min(min(b.loc[d, "detection_rate"], a.loc[d, "detection_rate"]) for d in far)
-            L.append("- **Far end.** The paper's rate collapses at 400-420 cm (it blames blur, depth of field and the "
-                     "grazing angle). Ours there: " + ", ".join(
-                         f"{d} cm: OpenCV {b.loc[d, 'detection_rate']:.2f}, +CRA {a.loc[d, 'detection_rate']:.2f}"
-                         for d in far) + " (detection rate)" + (
-                         (": no collapse. The renders have the thin-lens defocus and the grazing angle, so what is "
-                          "missing is the real stream's degradation (H.264 at a few Mbit/s, sensor noise, motion)."
-                          if not effects(info) else
-                          ": no collapse, even with " + effects_phrase(info) + " modelled.")
-                         if low >= 0.5 else
-                         (". Ours drops there too, from geometry, defocus and the grazing angle alone (the marker is "
-                          if not effects(info) else
-                          ". Ours drops there too, from geometry, defocus and the grazing angle together with "
-                          "the sensor, link and motion effects (the marker is ") +
-                         f"{side_px(frames, far[-1]):.0f} px on a side at {far[-1]} cm, its depth foreshortened by "
-                         f"{nominal['height_m'] / math.hypot(nominal['height_m'], far[-1] / 100):.2f})" + (
-                             ", but less steeply than the paper's (its fps relative to its best: " + ", ".join(
-                                 f"{d} cm {pb[d] / max(pb.values()):.2f}/{pa[d] / max(pa.values()):.2f}"
-                                 for d in far if d in pa) + " for OpenCV/+CRA)" + (
-                                 ": the real stream's H.264, sensor noise and motion, absent from these renders, "
-                                 "plausibly make the rest." if not effects(info) else
-                                 ", with " + effects_phrase(info) + " modelled.")
-                             if all(d in pa and min(a.loc[d, 'detection_rate'], b.loc[d, 'detection_rate'])
-                                    > pb[d] / max(pb.values()) for d in far) else
-                             (", and more steeply than the paper's (its fps relative to its best: " + ", ".join(
-                                 f"{d} cm {pb[d] / max(pb.values()):.2f}/{pa[d] / max(pa.values()):.2f}"
-                                 for d in far if d in pa) + " for OpenCV/+CRA): the drop-off starts nearer than "
-                              "the paper's; `reports/realism/` shows which effect pulls it in.")
-                             if effects(info) and all(
-                                 d in pa and max(a.loc[d, 'detection_rate'], b.loc[d, 'detection_rate'])
-                                 < pb[d] / max(pb.values()) for d in far) else ".")))
+            rel = ", ".join(f"{d} cm {pb[d] / max(pb.values()):.2f}/{pa[d] / max(pa.values()):.2f}" for d in far if d in pa)
+            ours = ", ".join(f"{d} cm: OpenCV {rate_ci(b.loc[d, 'detection_rate'], b.loc[d, 'rate_ci_lo'], b.loc[d, 'rate_ci_hi'])}, "
+                             f"+CRA {rate_ci(a.loc[d, 'detection_rate'], a.loc[d, 'rate_ci_lo'], a.loc[d, 'rate_ci_hi'])}"
+                             for d in far)
+            lens = scene.camera_model().aperture_radius_m > 0
+            seen = ["the grazing angle"] + (["thin-lens defocus"] if lens else [])
+            text = (f"- **Far end.** The paper's rate falls below half its best from "
+                    + ", ".join(f"{p_drop[k]:.0f} cm ({k})" for k in PAPER_TABLE1)
+                    + f"; it blames {paper.PAPER_FAR_END_CAUSES}. Ours from {start:.0f} cm: {ours} (detection rate, "
+                    "95 % CI)")
+            if low >= 0.5:
+                text += (": no collapse. The renders have " + _list(seen)
+                         + (", and " + effects_phrase(info) if eff_on else "")
+                         + (f"; what they lack is {_list(missing)}." if missing else "; all three image effects are on."))
+            else:
+                text += (". Ours drops there too, from " + _list(["geometry"] + seen)
+                         + (" together with " + effects_phrase(info) if eff_on else " alone")
+                         + f" (the marker is {side_px(frames, far[-1]):.0f} px on a side at {far[-1]} cm, its depth "
+                         f"foreshortened by {nominal['height_m'] / math.hypot(nominal['height_m'], far[-1] / 100):.2f})")
+                if rel and all(d in pa and min(a.loc[d, 'detection_rate'], b.loc[d, 'detection_rate'])
+                               > pb[d] / max(pb.values()) for d in far):
+                    text += (f", but less steeply than the paper's (its fps relative to its best: {rel} for "
+                             "OpenCV/+CRA)" + (f": {_list(missing)}, absent from these renders, may make the rest."
+                                               if missing else ", with every image effect modelled."))
+                elif rel and all(d in pa and max(a.loc[d, 'detection_rate'], b.loc[d, 'detection_rate'])
+                                 < pb[d] / max(pb.values()) for d in far):
+                    text += (f", and more steeply than the paper's (its fps relative to its best: {rel} for "
+                             "OpenCV/+CRA): the drop-off starts nearer than the paper's"
+                             + ("; `reports/realism/` shows what each effect does alone." if eff_on else "."))
+                else:
+                    text += "."
+            L.append(text)
+    mx = max(max(v) for v in PAPER_TABLE1.values())
     L += ["- **Why the frame rates differ in scale.** The paper's numbers are successful recognitions per "
           "second of *its* processing loop on *its* PC (not stated which) while streaming from the Tello; "
           "ours time the same work (detector + pose) per rendered frame on this machine "
           f"({info['machine']['cpu_count']} CPUs, shared with other jobs). Absolute fps therefore measure our "
           "machine; the comparable quantities are the detection rate (a property of the images and the "
-          "detector) and the ratio between the two methods. The paper's rates above the camera's 30 fps also "
-          "show that it counted processing throughput, not camera frames.",
-          ("- **What the renders lack.** No H.264 artefacts or sensor noise unless the scene enables the "
-           "sensor pipeline, no motion: detection on these frames is an upper bound for the real stream."
-           if not effects(info) else
-           "- **Image pipeline.** These frames went through " + effects_phrase(info) + " (the realistic "
-           "default; `reports/realism/` shows what each effect does on its own). The clean render is one flag "
-           "away: `mirrorbench run experiments/table1.toml --clean` (writes `reports/table1_clean/`)."), ""]
-    L += ["Regenerate this report from the tables alone with `mirrorbench report reports/table1` (no "
-          "rendering); rerun with `make table1` (cached datasets are reused).", ""]
+          "detector) and the ratio between the two methods."
+          + (f" The paper's rates, up to {mx:g} fps, exceed the camera's {paper.CAMERA_FPS:g} fps, so it counted "
+             "processing throughput, not camera frames." if mx > paper.CAMERA_FPS else ""),
+          (f"- **What the renders lack:** {_list(missing)} (the scene leaves them off): detection on these frames "
+           "is an upper bound for the real stream in those respects." if missing and not eff_on else
+           "- **Image pipeline.** These frames went through " + effects_phrase(info)
+           + (f"; not modelled: {_list(missing)}" if missing else "")
+           + ". `reports/realism/` shows what each effect does on its own." if eff_on else ""), ""]
+    L += [rerun_line(info), ""]
     return "\n".join(L)
 
 
+def _p(p) -> str:
+    from mirrorbench.bench.markdown import pvalue
+
+    return pvalue(p)

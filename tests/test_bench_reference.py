@@ -1,0 +1,193 @@
+"""Paired reference frames: the marker windows, the composite, and a paired spp-convergence run end to
+end with a stand-in renderer (no Mitsuba: it draws the marker by homography and adds noise that
+falls as 1/sqrt(spp)), through the runner, the sensor pipeline, the detectors and the report."""
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from mirrorbench.bench.reference import ReferenceCropRenderer, marker_windows
+from mirrorbench.config.scene import load_scene
+from mirrorbench.errors import InputError
+from mirrorbench.transforms import apply_T, inv_T
+
+ROOT = Path(__file__).resolve().parents[1]
+SCENE = ROOT / "scenes" / "table1_indoor.toml"
+
+
+def _T_cam_marker(scene):
+    mount = scene.camera_mount()
+    return inv_T(scene.T_world_body(mount.T_body_cam) @ mount.T_body_cam) @ scene.T_world_marker()
+
+
+def _sheet_corners(scene):
+    s = scene.marker_model().sheet_side_m / 2
+    return np.array([[-s, s, 0], [s, s, 0], [s, -s, 0], [-s, -s, 0]], float)
+
+
+@pytest.mark.parametrize("distance, view", [(3.4, "forward"), (4.2, "forward"), (1.0, "mirror")])
+def test_marker_windows_hold_the_projected_sheet_with_the_margin(distance, view):
+    sc = load_scene(SCENE, [f"rig.distance_m={distance}"])
+    cam, geom = sc.camera_model(), sc.mirror_model().geometry(sc.camera_mount())
+    win = marker_windows(cam, geom, _T_cam_marker(sc), sc.marker_model().sheet_side_m, margin_px=16)
+    assert set(win) == {view}
+    x0, y0, w, h = win[view]
+    # independent projection of the four sheet corners (forward: direct; mirror: the virtual point D p)
+    P = apply_T(_T_cam_marker(sc), _sheet_corners(sc))
+    uv = cam.project(P if view == "forward" else apply_T(geom.D, P))
+    assert (uv[:, 0] >= x0 + 15).all() and (uv[:, 0] <= x0 + w - 16).all()
+    assert (uv[:, 1] >= y0 + 15).all() and (uv[:, 1] <= y0 + h - 16).all()
+    # and not much more than the sheet's bounding box plus the margin
+    assert w <= np.ptp(uv[:, 0]) + 2 * 16 + 4 and h <= np.ptp(uv[:, 1]) + 2 * 16 + 4
+    assert marker_windows(cam, geom, _T_cam_marker(sc), 0.25, margin_px=0)[view][2] < w
+
+
+class _ConstRenderer:
+    """Returns spp everywhere (a full frame or the crop)."""
+
+    def __init__(self, scene):
+        self.camera = scene.camera_model()
+        self.calls = []
+
+    def render(self, T_world_body, T_world_marker=None, spp=None, seed=0, crop=None):
+        self.calls.append((spp, seed, crop))
+        h, w = (self.camera.height, self.camera.width) if crop is None else (crop[3], crop[2])
+        return np.full((h, w, 3), float(spp), np.float32)
+
+
+def test_composite_replaces_exactly_the_windows_with_the_reference_render():
+    sc = load_scene(SCENE, ["rig.distance_m=3.4"])
+    r = ReferenceCropRenderer(_ConstRenderer(sc), sc, reference_spp=1024, margin_px=8)
+    img = r.render(sc.T_world_body(), spp=16, seed=7)
+    (x0, y0, w, h), = r.windows[-1].values()
+    assert (img[y0:y0 + h, x0:x0 + w] == 1024).all()
+    mask = np.ones(img.shape[:2], bool)
+    mask[y0:y0 + h, x0:x0 + w] = False
+    assert (img[mask] == 16).all()
+    (s0, seed0, c0), (s1, seed1, c1) = r._r.calls
+    assert (s0, c0, s1, c1) == (16, None, 1024, (x0, y0, w, h)) and seed1 != seed0
+    with pytest.raises(InputError, match="blur"):
+        ReferenceCropRenderer(_ConstRenderer(sc), sc.with_overrides({"sensor.blur.enabled": True}), 1024)
+
+
+class _MarkerRenderer:
+    """Stand-in for ``Renderer``: the printed sheet warped into the forward view on a grey floor
+    (linear values), plus Gaussian noise of relative size 2 / sqrt(spp) seeded by ``seed``."""
+
+    variant_info = {"variant": "stand-in"}
+
+    def __init__(self, scene):
+        self.scene = scene
+        self.camera = scene.camera_model()
+        self.T_body_cam = scene.camera_mount().T_body_cam
+        self.calls = []
+
+    def render(self, T_world_body, T_world_marker=None, spp=None, seed=0, crop=None):
+        import cv2
+
+        self.calls.append((spp, crop))
+        cam = self.camera
+        T_wm = self.scene.T_world_marker() if T_world_marker is None else T_world_marker
+        T_cm = inv_T(np.asarray(T_world_body) @ self.T_body_cam) @ T_wm
+        tex = self.scene.marker_model().texture(8).astype(np.float32) / 255.0
+        n = tex.shape[0]
+        uv = cam.project(apply_T(T_cm, _sheet_corners(self.scene))).astype(np.float32)
+        H = cv2.getPerspectiveTransform(np.float32([[0, 0], [n, 0], [n, n], [0, n]]), uv)
+        img = np.full((cam.height, cam.width), 0.25, np.float32)
+        warped = cv2.warpPerspective(tex, H, (cam.width, cam.height), flags=cv2.INTER_AREA, borderValue=-1)
+        img = np.where(warped >= 0, warped * 0.8 + 0.02, img)
+        rng = np.random.default_rng(int(seed) % 2**32)
+        img = img * (1 + 2.0 / math.sqrt(spp) * rng.standard_normal(img.shape))
+        img = np.clip(np.repeat(img[..., None], 3, axis=2), 0, None).astype(np.float32)
+        if crop is not None:
+            x0, y0, w, h = crop
+            return img[y0:y0 + h, x0:x0 + w]
+        return img
+
+    def close(self):
+        pass
+
+
+EXP = f"""
+name = "paired"
+scene = "{SCENE}"
+report = "spp_convergence"
+frames = 6
+spp = 0                 # the scene's render.spp
+detectors = ["opencv"]
+solvers = ["ippe_square"]
+[scene_overrides]
+camera.scale = 0.5
+camera.aperture_radius_m = 0.0
+motion.jitter_position_m = 0.001
+[sweep]
+"rig.distance_m" = [2.6, 2.8]
+[reference]
+spp = 1024
+margin_px = 8
+"""
+
+
+@pytest.fixture(scope="module")
+def paired_run(tmp_path_factory):
+    from mirrorbench.bench import runner
+    from mirrorbench.cli import main
+
+    d = tmp_path_factory.mktemp("paired")
+    (d / "paired.toml").write_text(EXP)
+    made = []
+
+    def get(self, scene):
+        if self.renderer is None:
+            self.renderer = _MarkerRenderer(scene)
+            made.append(self.renderer)
+        return self.renderer
+
+    mp = pytest.MonkeyPatch()
+    mp.setattr(runner.RendererPool, "get", get)
+    try:
+        rc = main(["run", str(d / "paired.toml"), "--out", str(d / "out"), "--cache", str(d / "cache"),
+                   "--no-progress"])
+    finally:
+        mp.undo()
+    assert rc == 0
+    return d / "out", made
+
+
+def test_paired_run_renders_each_point_twice_with_the_reference_windows(paired_run):
+    out, made = paired_run
+    info = json.loads((out / "run.json").read_text())
+    assert [(p["rig.distance_m"], p["reference"]) for p in info["points"]] == [
+        (2.6, False), (2.6, True), (2.8, False), (2.8, True)]
+    assert info["spp"] == 16          # spp = 0: the scene's render.spp
+    dirs = [d["dataset"] for d in info["datasets"]]
+    assert len(set(dirs)) == 4        # the reference has its own cache key
+    calls = made[0].calls
+    assert {s for s, c in calls if c is None} == {16} and {s for s, c in calls if c is not None} == {1024}
+    assert sum(c is not None for _, c in calls) == 2 * 6   # one forward window per reference frame
+    frames = pd.read_parquet(out / "frames.parquet")
+    assert "reference" in frames.columns
+
+
+def test_paired_report_counts_match_a_recount_of_the_frames(paired_run):
+    out, _ = paired_run
+    frames = pd.read_parquet(out / "frames.parquet")
+    succ = frames.groupby(["rig.distance_m", "reference", "frame"])["detected"].any()
+    tab = pd.read_csv(out / "spp_convergence.csv")
+    per = tab[~tab["pooled"]].set_index("rig.distance_m")
+    for d in (2.6, 2.8):
+        a, b = succ.loc[(d, False)], succ.loc[(d, True)]
+        assert per.loc[d, "n10"] == int((a & ~b).sum()) and per.loc[d, "n01"] == int((~a & b).sum())
+        assert per.loc[d, "n"] == 6
+    # the stand-in's noise at 16 spp (50 %) hides the marker that the 1024-spp windows show
+    pooled = tab[tab["pooled"]].iloc[0]
+    assert pooled["rate_b"] > pooled["rate_a"]
+    text = (out / "README.md").read_text()
+    assert "rendered at 1024 spp" in text and f"over {int(pooled['n'])} pairs" in text
+    assert ("**a significant difference at the 0.05 level**" in text) == bool(pooled["p_mcnemar"] < 0.05
+                                                                             or pooled["err_p_wilcoxon"] < 0.05)
+    assert "Not measured in this run" in text
