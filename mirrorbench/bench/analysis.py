@@ -473,3 +473,40 @@ def paired_summary(outcomes, frames, group_cols, cond_col: str, a, b, n_boot: in
         rec.update({f"err_{k}": v for k, v in pe.items()})
         rows.append(rec)
     return pd.DataFrame(rows)
+
+
+def paired_detectors(outcomes, group_cols, det_a: str, det_b: str):
+    """Paired comparison of two detectors on the same frames (:func:`paired_detection` of their
+    per-frame success; frames with the marker visible), per ``group_cols`` ([] = all pooled)."""
+    import pandas as pd
+
+    vis = outcomes[outcomes["visible"]]
+    key = [c for c in vis.columns if c not in ("detector", "success", "found", "visible")]
+    a = vis[vis["detector"] == det_a][key + ["success"]]
+    b = vis[vis["detector"] == det_b][key + ["success"]]
+    m = a.merge(b, on=key, suffixes=("_a", "_b"))
+    rows = []
+    for kv, g in (m.groupby(list(group_cols), sort=False) if group_cols else [((), m)]):
+        kv = kv if isinstance(kv, tuple) else (kv,)
+        rows.append({**dict(zip(group_cols, kv)),
+                     **paired_detection(g["success_a"].to_numpy(), g["success_b"].to_numpy())})
+    return pd.DataFrame(rows)
+
+
+def median_ci(values, conf: float = 0.95):
+    """(median, lo, hi): the sample median with its distribution-free interval from order
+    statistics (the binomial(n, 1/2) ranks j < k with P(j <= B < k) >= ``conf``); NaN-free input.
+    (nan, nan, nan) for no values; the interval is (min, max) when n is too small for ``conf``."""
+    from scipy.stats import binom
+
+    v = np.sort(np.asarray(values, float)[np.isfinite(np.asarray(values, float))])
+    n = len(v)
+    if n == 0:
+        return math.nan, math.nan, math.nan
+    med = float(np.median(v))
+    a = (1 - conf) / 2
+    j = int(binom.ppf(a, n, 0.5))          # P(B <= j) >= a/2-ish: lower rank (1-based j is v[j-1])
+    k = int(binom.isf(a, n, 0.5)) + 1      # upper rank
+    lo = float(v[max(j - 1, 0)]) if j >= 1 else float(v[0])
+    hi = float(v[min(k - 1, n - 1)])
+    return med, lo, hi

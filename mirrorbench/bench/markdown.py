@@ -134,7 +134,8 @@ def provenance_lines(info) -> list[str]:
                  "changed while the run rendered, or stale datasets were reused; those images may differ from "
                  "what the recorded code makes)")
     if info.get("reuse_stale"):
-        text += "; **`--reuse-stale`**: cached datasets of older code were accepted."
+        text += ("; **`--reuse-stale`**: cached datasets of other code were accepted" + (
+            "." if other else ", but every dataset used carries the recorded code hash."))
     else:
         text += "; no stale dataset reused (`reuse_stale` false)."
     return [text]
@@ -205,3 +206,27 @@ def rerun_line(info) -> str:
     return (f"Regenerate this report from the tables alone with `mirrorbench report {report_dir(info)}` (no "
             f"rendering); rerun with `mirrorbench run {exp}{flags}` (cached datasets of the same rendering code "
             "are reused).")
+
+
+def field_doc(cls, name: str) -> str:
+    """The ``doc`` of a config dataclass field (``spec(..., doc=...)``), '' if none."""
+    import dataclasses
+
+    for f in dataclasses.fields(cls):
+        if f.name == name:
+            return f.metadata.get("doc", "") or ""
+    return ""
+
+
+def settings_text(section: dict, cls, names) -> str:
+    """'`a` = 1 (doc a); `b` = x (doc b)' for the fields ``names`` of a config section (a dict from
+    run.json) that the section has, each with its documented meaning from ``cls``."""
+    parts = []
+    for n in names:
+        if n not in section:
+            continue
+        v = section[n]
+        v = f"{v:g}" if isinstance(v, float) else v
+        d = field_doc(cls, n)
+        parts.append(f"`{n}` = {v}" + (f" ({d})" if d else ""))
+    return "; ".join(parts)

@@ -5,7 +5,9 @@ from __future__ import annotations
 
 import math
 
-from mirrorbench.bench.markdown import fmt, md_table, setup_lines
+import numpy as np
+
+from mirrorbench.bench.markdown import fmt, md_table, rerun_line, setup_lines
 from mirrorbench.bench.results import scene_from_info
 
 
@@ -40,7 +42,7 @@ def write(info, frames, poses, dets, pts, out):
                       "gt_views_whole_marker": r["views"], **{f"detected_in_{k}": v for k, v in seen.items()}})
     chk = pd.DataFrame(check)
     chk.to_csv(out / "coverage_check.csv", index=False)
-    L = ["# Coverage: what each view sees, and the blind spot", "", "## Setup", ""] + setup_lines(info) + [""]
+    L = ["# Coverage: what each view sees, and the blind spot", "", "## Setup", ""] + setup_lines(info, pts) + [""]
     L += ["The optics model (chief rays through the calibrated camera, the mirror's reflection and its rectangle; "
           "`mirrorbench.optics.coverage`) gives, per camera height, the floor intervals along the heading seen by "
           "the top (mirror) view and the forward view; the gap between them is the blind spot. Distances are "
@@ -49,13 +51,7 @@ def write(info, frames, poses, dets, pts, out):
           md_table(["height (m)", "top view (m)", "forward view (m)", "blind spot (m)"],
                     [[f"{r.height_m:g}", r.mirror_intervals_m, r.forward_intervals_m,
                       f"{fmt(r.blind_near_m)}-{fmt(r.blind_far_m)}"] for r in cdf.itertuples()]), "",
-          *([f"The blind spot grows with height, both its ends roughly in proportion: "
-             f"{fmt(cdf.blind_near_m.iloc[0])}-{fmt(cdf.blind_far_m.iloc[0])} m at {cdf.height_m.iloc[0]:g} m, "
-             f"{fmt(cdf.blind_near_m.iloc[-1])}-{fmt(cdf.blind_far_m.iloc[-1])} m at {cdf.height_m.iloc[-1]:g} m "
-             f"(width {cdf.blind_far_m.iloc[0] - cdf.blind_near_m.iloc[0]:.2f} m -> "
-             f"{cdf.blind_far_m.iloc[-1] - cdf.blind_near_m.iloc[-1]:.2f} m): a drone approaching a marker loses it "
-             "between the forward and the top view over that stretch (the paper's Figure 15b).", ""]
-            if cdf.blind_near_m.notna().iloc[[0, -1]].all() else []),
+          *_blind_spot_lines(cdf),
           "## Cross-check by rendering", "",
           "At each rendered point: the model's view of the marker centre, the views in which the ground truth "
           "has the WHOLE marker, and where each detector found it.", "",
@@ -63,7 +59,33 @@ def write(info, frames, poses, dets, pts, out):
                                         for r in chk.itertuples(index=False)]), ""]
     agree = sum(1 for r in check if (r["model_view_of_centre"] == "none") == (r["gt_views_whole_marker"] == "blind"))
     L += [f"Model and ground truth agree on blind vs seen at {agree} of {len(check)} points (the model tests the "
-          "centre point, the ground truth the whole marker, so they can differ at an interval's edge).", ""]
+          "centre point, the ground truth the whole marker, so they can differ at an interval's edge).", "",
+          rerun_line(info), ""]
     return "\n".join(L)
+
+
+#: The blind spot's ends are "in proportion to the height" when their ratio to it varies by less than this.
+PROPORTION_TOL = 0.10
+
+
+def _blind_spot_lines(cdf) -> list[str]:
+    """How the blind spot changes with height, from the table (no claim the numbers do not make)."""
+    b = cdf[cdf["blind_near_m"].notna()]
+    if len(b) < 2:
+        return []
+    h = b["height_m"].to_numpy(float)
+    near, far = b["blind_near_m"].to_numpy(float), b["blind_far_m"].to_numpy(float)
+    width = far - near
+    grows = bool((np.diff(near) > 0).all() and (np.diff(far) > 0).all())
+    rn, rf = near / h, far / h
+    prop = (np.ptp(rn) / rn.mean() < PROPORTION_TOL) and (np.ptp(rf) / rf.mean() < PROPORTION_TOL)
+    text = ("The blind spot " + ("grows with height" if grows else "does not grow steadily with height")
+            + f": {near[0]:.2f}-{far[0]:.2f} m at {h[0]:g} m, {near[-1]:.2f}-{far[-1]:.2f} m at {h[-1]:g} m "
+            f"(width {width[0]:.2f} m -> {width[-1]:.2f} m); its ends lie at {rn.min():.2f}-{rn.max():.2f} and "
+            f"{rf.min():.2f}-{rf.max():.2f} times the height"
+            + (f", i.e. in proportion to it within {PROPORTION_TOL * 100:g} %" if prop else "")
+            + ". A drone approaching a marker loses it between the forward and the top view over that stretch "
+            "(the paper's Figure 15b).")
+    return [text, ""]
 
 

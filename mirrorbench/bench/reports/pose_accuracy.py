@@ -4,15 +4,15 @@ solver (``pose_summary.csv`` and plots)."""
 from __future__ import annotations
 
 from mirrorbench.bench import plots, scoring
-from mirrorbench.bench.analysis import pose_summary
-from mirrorbench.bench.markdown import METHOD_ROWS, fmt, md_table, mismatch, setup_lines, sig
+from mirrorbench.bench.analysis import median_ci, pose_summary, with_points
+from mirrorbench.bench.markdown import METHOD_ROWS, fmt, md_table, mismatch, rerun_line, setup_lines, sig
 from mirrorbench.bench.results import sweep_x_col
 
 
 def write(info, frames, poses, dets, pts, out):
     x = sweep_x_col(info)
     summ = pose_summary(info, poses)
-    L = [f"# Pose accuracy: {info['experiment']['name']}", "", "## Setup", ""] + setup_lines(info) + [""]
+    L = [f"# Pose accuracy: {info['experiment']['name']}", "", "## Setup", ""] + setup_lines(info, pts) + [""]
     L += ["Each correct detection is solved by every solver; errors are against the exact ground truth of the "
           "REAL marker in the REAL camera (mirror-view detections go through the mirror virtual->real "
           "conversion). `err_t_cm`: translation error (cm); `err_rot_deg`: rotation error (deg); `*_body_*`: "
@@ -33,19 +33,29 @@ def write(info, frames, poses, dets, pts, out):
             plots.pose_error_vs(s, x if x in s.columns else "point", xl, out / f, metric, yl, xs,
                                 title=f"{METHOD_ROWS.get(det, det)} corners: median, 25-75 % band")
             L += [f"![{metric} {det}]({f})", ""]
-    L += ["## Median errors by view and solver", ""]
+    L += ["## Median errors by view and solver", "",
+          "`n`: poses (correct detections x this solver) over all distances, and their spread over the distances; "
+          "*pooled median*: the median of all those poses with its distribution-free 95 % interval (order "
+          "statistics); *median of medians*: the median over distances of each distance's median (every distance "
+          "weighs the same).", ""]
+    pp = with_points(poses, info)
     for det in summ["detector"].unique():
         s = summ[summ.detector == det]
-        agg = s.groupby(["view", "solver"]).agg(n=("n", "sum"), t=("err_t_cm_median", "median"),
-                                                 r=("err_rot_deg_median", "median"),
-                                                 tb=("err_t_body_cm_median", "median"),
-                                                 flips=("flip_rate", "mean"),
-                                                 ms=("solve_time_ms_median", "median")).reset_index()
+        rows = []
+        for (view, solver), g in s.groupby(["view", "solver"]):
+            q = pp[(pp.detector == det) & (pp.view == view) & (pp.solver == solver)]
+            mt, lt, ht = median_ci(q["err_t_cm"])
+            mr, lr, hr = median_ci(q["err_rot_deg"])
+            nn = g["n"]
+            rows.append([view, solver, f"{int(nn.sum())} ({len(g)} distances, {int(nn.min())}-{int(nn.max())} each)",
+                         f"{sig(mt)} [{sig(lt)}, {sig(ht)}]", sig(g["err_t_cm_median"].median()),
+                         f"{sig(mr)} [{sig(lr)}, {sig(hr)}]", sig(g["err_t_body_cm_median"].median()),
+                         fmt(float((q["flip"]).mean()) if len(q) else float("nan"), 2),
+                         sig(g["solve_time_ms_median"].median())])
         L += [f"### {METHOD_ROWS.get(det, det)}", "",
-              md_table(["view", "solver", "n", "median err_t (cm)", "median err_rot (deg)",
-                         "median body err_t (cm)", "flip rate", "solve (ms)"],
-                        [[r.view, r.solver, r.n, sig(r.t), sig(r.r), sig(r.tb), fmt(r.flips, 2),
-                          sig(r.ms)] for r in agg.itertuples()]), ""]
+              md_table(["view", "solver", "n", "pooled median err_t (cm) [95 % CI]", "median of medians err_t (cm)",
+                        "pooled median err_rot (deg) [95 % CI]", "median body err_t (cm)", "flip rate",
+                        "solve (ms)"], rows), ""]
     gt = summ[(summ.detector == "gt") & (summ.view == "mirror")]
     if len(gt):
         per = gt.groupby("solver").agg(t=("err_t_cm_p90", "max"), r=("err_rot_deg_p90", "max")).reset_index()
@@ -72,12 +82,14 @@ def write(info, frames, poses, dets, pts, out):
             L += ["## Calibration vs detection", "",
                   f"Median over distances of the per-distance median error ({prim}): with exact corners (`gt`: "
                   "solver + model/calibration only) and with the detector's corners (everything). "
-                  + ("The evaluator's model is exact here, so the `gt` column is numerical noise."
-                     if not mismatch(info) else "The evaluator's model is perturbed (see Setup): the `gt` column "
+                  + (f"The evaluator's model is exact here, so the `gt` column is the solver's numerical error "
+                     f"(at most {sig(max(float(r[2]) for r in rows))} cm, {sig(max(float(r[4]) for r in rows))} deg "
+                     "here)." if not mismatch(info) else "The evaluator's model is perturbed (see Setup): the `gt` column "
                      "is the calibration part of the error."), "",
                   md_table(["detector", "view", "err_t gt (cm)", "err_t detector (cm)", "err_rot gt (deg)",
                              "err_rot detector (deg)"], rows), ""]
-    L += ["Files: `pose_summary.csv`, `poses.parquet` (one row per detection x solver), `points.csv`.", ""]
+    L += ["Files: `pose_summary.csv`, `poses.parquet` (one row per detection x solver), `points.csv`.", "",
+          rerun_line(info), ""]
     return "\n".join(L)
 
 

@@ -29,10 +29,11 @@ from pathlib import Path
 
 import numpy as np
 
-from mirrorbench.bench import plots
-from mirrorbench.bench.analysis import DROP_THRESHOLD, X_COL, drop_off, realism_tables
-from mirrorbench.bench.markdown import METHOD_ROWS, fmt, md_table, setup_lines
+from mirrorbench.bench import paper, plots
+from mirrorbench.bench.analysis import DROP_THRESHOLD, X_COL, drop_off, paired_detectors, realism_tables
+from mirrorbench.bench.markdown import METHOD_ROWS, fmt, md_table, pvalue, rate_ci, rerun_line, settings_text, setup_lines
 from mirrorbench.bench.paper import PAPER_DISTANCES_CM, PAPER_TABLE1
+from mirrorbench.markers.nested import CELLS
 
 
 def write(info, frames, poses, dets, pts, out: Path) -> str:
@@ -51,20 +52,54 @@ def write(info, frames, poses, dets, pts, out: Path) -> str:
     plots.realism_rates(long, out / "realism_detection_rate.png", variants, detectors)
     if len(gain):
         plots.realism_gain(gain, out / "realism_cra_gain.png")
-    crops = contact_sheet(info, variants, out / "realism_crops.png")
-    text = _readme(info, long, wide, fp, gain, variants, detectors, PAPER_DISTANCES_CM, PAPER_TABLE1)
-    if crops:
-        text = text.replace("![detection rate by variant](realism_detection_rate.png)\n",
-                            "![detection rate by variant](realism_detection_rate.png)\n\n"
-                            f"What the detector sees: the marker in frame 0 at {crops} cm, one crop per variant "
-                            "(from the cached datasets, 3x nearest-neighbour):\n\n![crops](realism_crops.png)\n")
-    return text
+    crops = contact_sheet(info, variants, out)
+    info = {**info, "_crops": crops}
+    return _readme(info, pts, long, wide, fp, gain, variants, detectors, PAPER_DISTANCES_CM, PAPER_TABLE1, frames,
+                   crops)
 
 
-def contact_sheet(info, variants, path: Path, distance_cm: int = 340, half=(36, 60), zoom: int = 3):
-    """Crops (uint8 gray, ``zoom`` x) around the marker, frame 0 at ``distance_cm`` (else the nearest
-    distance), one per variant, labelled; from the datasets named in run.json. Returns the distance
-    used, or None when a dataset is missing (the report then has no crops)."""
+CROPS = "realism_crops.parquet"
+
+
+def contact_sheet(info, variants, out: Path, distance_cm: int = 340, half=(36, 60), zoom: int = 3):
+    """``realism_crops.png``: the marker in frame 0 at ``distance_cm`` (else the nearest distance),
+    one gray crop per variant, ``zoom`` x nearest-neighbour, labelled. The crops come from the
+    datasets named in run.json and are kept in ``realism_crops.parquet`` (variant, distance_cm and
+    the uint8 pixels), so a later rebuild without the cache draws the same sheet. Returns the
+    distance used, or None when neither the datasets nor the Parquet file hold every variant."""
+    import cv2
+    import pandas as pd
+
+    got = _crops_from_datasets(info, variants, distance_cm, half)
+    pq = out / CROPS
+    if got is None and pq.is_file():
+        t = pd.read_parquet(pq)
+        if set(variants) <= set(t["variant"]):
+            t = t.set_index("variant")
+            got = (int(t["distance_cm"].iloc[0]),
+                   [np.frombuffer(t.loc[v, "pixels"], np.uint8).reshape(int(t.loc[v, "height"]), int(t.loc[v, "width"]))
+                    for v in variants])
+    if got is None:
+        return None
+    dc, raw = got
+    pd.DataFrame({"variant": list(variants), "distance_cm": dc, "height": [c.shape[0] for c in raw],
+                  "width": [c.shape[1] for c in raw], "pixels": [c.tobytes() for c in raw]}).to_parquet(pq, index=False)
+    tiles = []
+    for v, crop in zip(variants, raw):
+        crop = cv2.resize(crop, None, fx=zoom, fy=zoom, interpolation=cv2.INTER_NEAREST)
+        crop = cv2.copyMakeBorder(crop, 22, 2, 2, 2, cv2.BORDER_CONSTANT, value=255)
+        cv2.putText(crop, v, (4, 17), cv2.FONT_HERSHEY_SIMPLEX, 0.55, 0, 1, cv2.LINE_AA)
+        tiles.append(crop)
+    cols = 5
+    while len(tiles) % cols:
+        tiles.append(np.full_like(tiles[0], 255))
+    rows = [np.hstack(tiles[i:i + cols]) for i in range(0, len(tiles), cols)]
+    cv2.imwrite(str(out / "realism_crops.png"), np.vstack(rows))
+    return dc
+
+
+def _crops_from_datasets(info, variants, distance_cm, half):
+    """(distance used, [uint8 crop per variant]) from the cached datasets, or None."""
     import cv2
 
     from mirrorbench.dataset.reader import load_dataset
@@ -74,7 +109,7 @@ def contact_sheet(info, variants, path: Path, distance_cm: int = 340, half=(36, 
         return None
     dists = sorted({round(d[X_COL] * 100) for d in ds})
     dc = min(dists, key=lambda x: abs(x - distance_cm))
-    tiles = []
+    out = []
     for v in variants:
         d = next((d for d in ds if d["variant"] == v and round(d[X_COL] * 100) == dc), None)
         if d is None or not Path(d["dataset"]).is_dir():
@@ -92,64 +127,55 @@ def contact_sheet(info, variants, path: Path, distance_cm: int = 340, half=(36, 
             return None
         c = np.asarray(g["corners_px"], float).reshape(4, 2).mean(axis=0).round().astype(int)
         pad = cv2.copyMakeBorder(img, half[0], half[0], half[1], half[1], cv2.BORDER_CONSTANT, value=0)
-        crop = pad[c[1]:c[1] + 2 * half[0], c[0]:c[0] + 2 * half[1]]
-        crop = cv2.resize(crop, None, fx=zoom, fy=zoom, interpolation=cv2.INTER_NEAREST)
-        crop = cv2.copyMakeBorder(crop, 22, 2, 2, 2, cv2.BORDER_CONSTANT, value=255)
-        cv2.putText(crop, v, (4, 17), cv2.FONT_HERSHEY_SIMPLEX, 0.55, 0, 1, cv2.LINE_AA)
-        tiles.append(crop)
-    cols = 5
-    while len(tiles) % cols:
-        tiles.append(np.full_like(tiles[0], 255))
-    rows = [np.hstack(tiles[i:i + cols]) for i in range(0, len(tiles), cols)]
-    cv2.imwrite(str(path), np.vstack(rows))
-    return dc
+        out.append(np.ascontiguousarray(pad[c[1]:c[1] + 2 * half[0], c[0]:c[0] + 2 * half[1]]))
+    return dc, out
 
 
 def _settings_lines(info, variants) -> list[str]:
-    """The effects' settings with units and sources, read from the variants' scenes in run.json."""
+    """The effects' settings, read from the variants' scenes in run.json, each with its documented
+    meaning and source (the config fields' docs: ``mirrorbench/sensor/config.py``,
+    ``mirrorbench/config/scene.py``)."""
+    from mirrorbench.config.scene import LightingConfig, scene_from_dict
+    from mirrorbench.sensor.config import BlurConfig, SensorConfig, VideoConfig
+
     vs = info.get("variant_scenes") or {}
-    pick = lambda pred: next((vs[v] for v in variants if v in vs and pred(vs[v])), None)  # noqa: E731
-    L = ["**Settings and where they come from** (SI units; sources in `mirrorbench/sensor/config.py`, "
-         "`mirrorbench/optics/camera.py` and the experiment file):", ""]
+    pick = lambda pred: next((v for v in variants if v in vs and pred(vs[v])), None)  # noqa: E731
+    L = ["**Settings** (SI units; each field's meaning and source as documented in "
+         "`mirrorbench/sensor/config.py`, `mirrorbench/config/scene.py` and `mirrorbench/optics/camera.py`):", ""]
     lens = pick(lambda s: (s["camera"].get("aperture_radius_m") or 0) > 0)
     if lens:
-        c = lens["camera"]
-        L.append(f"- Thin lens: aperture radius {c['aperture_radius_m'] * 1000:.2f} mm (f = 3.47 mm at f/2.2, "
-                 f"the Tello's lens), focus {c.get('focus_distance_m') or 1.45:g} m (preset); baseline: pinhole.")
+        cam = scene_from_dict(vs[lens], "<run.json>").camera_model()
+        n = vs[lens]["sensor"].get("f_number")
+        L.append(f"- Thin lens (`{lens}`): aperture radius {cam.aperture_radius_m * 1000:.2f} mm, focus "
+                 f"{cam.focus_distance_m:.2f} m"
+                 + (f"; with the sensor's f/{n:g} that is a focal length of 2 x radius x N = "
+                    f"{2 * cam.aperture_radius_m * n * 1000:.2f} mm" if n else "") + "; baseline: pinhole.")
     sen = pick(lambda s: s["sensor"]["enabled"])
     if sen:
-        x = sen["sensor"]
-        L.append(f"- Sensor (OV5647-class, the Tello's 5 MP 1/4\" sensor): {x['exposure']} exposure toward "
-                 f"{x['ae_target']:g} of full scale (middle grey), lag {x['ae_time_constant_frames']:g} frames, "
-                 f"at most {x['ae_max_exposure_s'] * 1000:.1f} ms and gain {x['ae_max_gain']:g}; full well "
-                 f"{x['full_well_e']:.0f} e- and read noise {x['read_noise_e']:.2f} e- per native pixel "
-                 f"(datasheet: 4.3 ke-, 68 dB dynamic range), {x['pixels_per_stream_pixel']:.2f} native pixels per "
-                 f"stream pixel (2592 -> 960 columns), {x['adc_bits']}-bit ADC, black level "
-                 f"{x['black_level_dn']:g} DN, {x['tone']} tone curve, QE {x['quantum_efficiency']:g}, "
-                 f"f/{x['f_number']:g}.")
+        L.append(f"- Sensor (`{sen}`): " + settings_text(vs[sen]["sensor"], SensorConfig, (
+            "exposure", "ae_target", "ae_time_constant_frames", "ae_max_exposure_s", "ae_max_gain", "full_well_e",
+            "read_noise_e", "pixels_per_stream_pixel", "adc_bits", "black_level_dn", "tone",
+            "quantum_efficiency", "f_number", "pixel_pitch_m")) + ".")
     vid = pick(lambda s: s["video"]["codec"] != "none")
     if vid:
-        v = vid["video"]
-        L.append(f"- Link: {v['codec']} at {v['bitrate_bps'] / 1e6:g} Mbit/s for 960x720 (the SDK's setbitrate "
-                 f"offers 1-5 Mbit/s), {v['fps']} fps, GOP {v['gop_frames']} frames (1 s), libx264 "
-                 f"{v['preset']} zerolatency, {v['profile']} profile.")
+        v = vs[vid]["video"]
+        L.append(f"- Link (`{vid}`): " + settings_text(v, VideoConfig, (
+            "codec", "bitrate_bps", "fps", "gop_frames", "preset", "profile"))
+                 + (f"; a GOP of {v['gop_frames'] / v['fps']:g} s" if v.get("fps") else "") + ".")
     mot = pick(lambda s: s["sensor"]["blur"]["enabled"])
     if mot:
-        b = mot["sensor"]["blur"]
-        L.append(f"- Motion blur: vibration {b['vibration_deg']:g} deg and {b['vibration_m'] * 1000:g} mm amplitude "
-                 f"per axis at {b['vibration_hz']:g} Hz (a micro drone's rotor rate; the amplitude is the rig's "
-                 f"frame-to-frame jitter), {b['subframes']} sub-frame poses over the exposure (the AE's exposure "
-                 f"time with the sensor on, else {mot['sensor']['exposure_time_s'] * 1000:g} ms); the frame's "
-                 "samples are split over the sub-frames, so it costs no extra render time.")
+        b = vs[mot]["sensor"]["blur"]
+        L.append(f"- Motion blur (`{mot}`): " + settings_text(b, BlurConfig, (
+            "vibration_deg", "vibration_m", "vibration_hz", "subframes", "rolling_shutter"))
+                 + "; the exposure is the AE's exposure time with the sensor on, else `sensor.exposure_time_s` = "
+                 f"{vs[mot]['sensor']['exposure_time_s'] * 1000:g} ms; the frame's samples are split over the "
+                 "sub-frames.")
     for v in variants:
         sc = vs.get(v)
         if sc and sc["lighting"]["kind"] == "outdoor":
-            li = sc["lighting"]
-            L.append(f"- `{v}`: sun {li['sun_elevation_deg']:g} deg up at azimuth {li['sun_azimuth_deg']:g} deg, "
-                     f"{li['sun_irradiance']:g} W m^-2 direct normal (Meinel clear-sky model 1353 x 0.7^(AM^0.678)), "
-                     f"sky radiance {li['sky_radiance']:g} (diffuse horizontal ~ pi x that in W m^-2), "
-                     f"floor {sc['floor']['texture']}, emitters x {li['scale']:g} to stand in for the exposure "
-                     "(white paper at ~0.5 linear, as under the office panels).")
+            L.append(f"- `{v}`: " + settings_text(sc["lighting"], LightingConfig, (
+                "sun_elevation_deg", "sun_azimuth_deg", "sun_irradiance", "sky_radiance", "scale"))
+                     + f"; floor {sc['floor']['texture']}.")
     base = vs.get("clean")
     if base:
         pan = base["lighting"]["panels"]
@@ -175,148 +201,208 @@ def _override_text(ov: dict) -> str:
     return "; ".join(parts)
 
 
-def _readme(info, long, wide, fp, gain, variants, detectors, paper_d, paper):
+def _readme(info, pts, long, wide, fp, gain, variants, detectors, paper_d, paper_fps, frames, crops):
+    from mirrorbench.bench import scoring
+    from mirrorbench.bench.markdown import effects, effects_phrase
+
     e = info["experiment"]
+    sc = info["scene"]
     labels = METHOD_ROWS
     dists = sorted(long["distance_cm"].unique())
     lines = ["# Realism ablation: which effect moves the Table 1 curve", "",
-             "The Table 1 rig (camera 150 cm up, 25 cm nested marker flat on the floor) rendered with a clean "
-             "baseline and each realism effect switched on ALONE, then ALL TOGETHER. Every variant has the same "
+             f"The Table 1 rig (camera {sc['rig']['height_m'] * 100:g} cm up, {sc['marker']['side_m'] * 100:g} cm "
+             "nested marker flat on the floor) rendered with a `clean` baseline and each realism effect switched "
+             "on alone" + (", then together (`all`)" if "all" in variants else "") + ". Every variant has the same "
              "poses and seeds; only its effect differs.", "", "## Setup", ""]
-    lines += setup_lines(info)
-    lines += [f"- Variants (scene overrides on top of the experiment's `[scene_overrides]`, which set the clean "
-              f"baseline: pinhole, sensor off, lossless, no blur); the settings' sources are in "
-              f"`{os.path.normpath(info.get('experiment_file', ''))}` next to each variant and in "
-              "`mirrorbench/sensor/config.py`:", ""]
+    lines += setup_lines(info, pts)
+    base_lens = ("pinhole" if sc["camera"].get("aperture_radius_m") == 0 else "thin lens")
+    base_fx = effects_phrase(info) if effects(info) else "sensor off, lossless, no blur"
+    lines += [f"- Variants (scene overrides on top of the experiment's `[scene_overrides]`, which set the `clean` "
+              f"baseline: {base_lens}, {base_fx}); their sources are noted next to each variant in "
+              f"`{os.path.normpath(info.get('experiment_file', ''))}`:", ""]
     lines.append(md_table(["variant", "overrides"], [[f"`{v}`", _override_text(e["variants"].get(v))]
                                                      for v in variants]))
-    lines += [""] + _settings_lines(info, variants) + ["", "A frame is a *success* when a marker (outer or inner) is detected with all four corners within "
-              "max(2 px, 5 % of its side) of the ground truth; the detection rate is successes / frames in which "
-              "a view contains the whole marker (all frames here). A *false positive* is a detection matching no "
-              "ground-truth marker in its view.", "", "## Detection rate by variant", ""]
+    n_vis, n_all = int(long["n_visible"].sum()), int(long["n_frames"].sum())
+    lines += [""] + _settings_lines(info, variants) + [
+        "", "A frame is a *success* when a marker (outer or inner) is detected with all four corners within "
+        f"max({scoring.MIN_TOL_PX:g} px, {scoring.REL_TOL * 100:g} % of its side) of the ground truth; the detection "
+        "rate is successes / frames in which a view contains the whole marker ("
+        + ("all frames here" if n_vis == n_all else f"{n_vis} of {n_all} frame x detector pairs here")
+        + "), with its 95 % Wilson interval. A *false positive* is a detection matching no ground-truth marker in "
+        "its view.", "", "## Detection rate by variant", ""]
     for det in detectors:
-        lines += [f"**{labels.get(det, det)}** (drop-off: first distance from which the rate stays below "
-                  f"{DROP_THRESHOLD:g} x the variant's best)", ""]
+        lines += [f"**{labels.get(det, det)}**: rate [95 % Wilson interval] at each distance "
+                  f"(n = {_n_text(long[long['detector'] == det])} frames per cell); drop-off: first distance from "
+                  f"which the rate stays below {DROP_THRESHOLD:g} x the variant's best", ""]
         rows = []
         for v in variants:
             w = wide[(wide["variant"] == v) & (wide["detector"] == det)]
             if not len(w):
                 continue
             w = w.iloc[0]
-            rows.append([f"`{v}`"] + [fmt(w.get(f"{d}cm")) for d in dists] + [fmt(w["mean_visible"]),
-                        _drop_text(w, short=True)])
+            g = long[(long["variant"] == v) & (long["detector"] == det)].set_index("distance_cm")
+            rows.append([f"`{v}`"] + [rate_ci(g.loc[d, "detection_rate"], g.loc[d, "rate_ci_lo"], g.loc[d, "rate_ci_hi"])
+                                      if d in g.index else "–" for d in dists]
+                        + [fmt(w["mean_visible"]), _drop_text(w, short=True)])
         lines.append(md_table(["variant"] + [f"{d} cm" for d in dists] + ["mean", "drop-off"], rows))
         lines.append("")
     lines += ["![detection rate by variant](realism_detection_rate.png)", ""]
-
+    if crops:
+        lines += [f"What the detector sees: the marker in frame 0 at {crops} cm, one crop per variant (3x "
+                  "nearest-neighbour; `realism_crops.parquet` keeps the pixels):", "", "![crops](realism_crops.png)", ""]
+    oc = _outcomes(info, frames)
     if len(gain):
-        lines += ["## CRA gain", "", md_table(
-            ["variant", "OpenCV + CRA mean", "OpenCV mean", "CRA gain", "largest gain (at)"],
-            [[f"`{r.variant}`", fmt(r.mean_rate_opencv_cra), fmt(r.mean_rate_opencv), f"{r.cra_gain:+.3f}",
-              f"{r.cra_gain_max:+.2f} ({r.cra_gain_max_at_cm} cm)" if math.isfinite(r.cra_gain_max) else "–"]
-             for r in gain.itertuples()]), "", "![CRA gain](realism_cra_gain.png)", ""]
+        cg = paired_detectors(oc, ["variant"], "opencv+cra", "opencv").set_index("variant")
+        lines += ["## CRA gain", "",
+                  "OpenCV + CRA minus OpenCV on the same frames (paired over all distances; exact McNemar test of "
+                  "the frames only one of them gets right):", "", md_table(
+                      ["variant", "OpenCV + CRA mean", "OpenCV mean", "CRA gain, paired [95 % CI]", "only +CRA / only OpenCV",
+                       "McNemar", "largest gain (at)"],
+                      [[f"`{r.variant}`", fmt(r.mean_rate_opencv_cra), fmt(r.mean_rate_opencv),
+                        _diff_text(cg.loc[r.variant]) if r.variant in cg.index else "–",
+                        f"{int(cg.loc[r.variant, 'n10'])} / {int(cg.loc[r.variant, 'n01'])}" if r.variant in cg.index else "–",
+                        pvalue(cg.loc[r.variant, "p_mcnemar"]) if r.variant in cg.index else "–",
+                        f"{r.cra_gain_max:+.2f} ({r.cra_gain_max_at_cm} cm)" if math.isfinite(r.cra_gain_max) else "–"]
+                       for r in gain.itertuples()]), "", "![CRA gain](realism_cra_gain.png)", ""]
 
     lines += ["## False positives", "",
               "Frames with at least one false detection (`fp_rate`) and false detections per frame, over all "
               "distances; the last columns split the false detections by the method that produced them.", ""]
-    lines.append(md_table(["variant", "detector", "frames", "fp_rate", "false / frame", "by OpenCV", "by CRA",
-                            "the marker's own ID", "anything else"],
-                           [[f"`{r.variant}`", labels.get(r.detector, r.detector), int(r.n_frames),
-                             f"{r.fp_rate:.3f}", f"{r.fp_per_frame:.3f}", int(r.n_false_opencv), int(r.n_false_cra),
-                             int(r.n_false_marker_id), int(r.n_false_other)]
-                            for r in fp.itertuples()]))
+    lines.append(md_table(["variant", "detector", "frames", "fp_rate [95 % CI]", "false / frame", "by OpenCV", "by CRA",
+                           "the marker's own ID", "anything else"],
+                          [[f"`{r.variant}`", labels.get(r.detector, r.detector), int(r.n_frames),
+                            _fp_ci(r), f"{r.fp_per_frame:.3f}", int(r.n_false_opencv),
+                            int(r.n_false_cra), int(r.n_false_marker_id), int(r.n_false_other)]
+                           for r in fp.itertuples()]))
     lines += ["", "*The marker's own ID*: the marker was decoded but a corner lies outside the tolerance (a "
-              "mislocated true detection, scored as false); *anything else*: another ID or an ID-less CRA quad "
-              "(clutter, shadow edges)."]
+              "mislocated true detection, scored as false); *anything else*: another ID or an ID-less CRA quad."]
     lines += ["", "## Comparison with the paper's Table 1", ""]
-    lines += _comparison(long, wide, fp, gain, variants, paper_d, paper, info)
+    lines += _comparison(long, wide, fp, gain, variants, paper_d, paper_fps, info, oc, frames)
     lines += ["", "Files: `realism.csv` (rate per variant x detector x distance), `realism_points.csv` (long form "
               "with CIs, found rate, false positives, corner RMSE), `false_positives.csv`, `cra_gain.csv`, "
-              "`points.csv`, `frames.parquet` / `detections.parquet` / `poses.parquet`.", "",
-              "Regenerate this report from the tables with `mirrorbench report reports/realism`; rerun with "
-              "`mirrorbench run experiments/realism.toml` (cached datasets are reused; `--quick` for a smoke run)."]
+              "`points.csv`, `frames.parquet` / `detections.parquet` / `poses.parquet`.", "", rerun_line(info)]
     return "\n".join(lines) + "\n"
 
 
-def _comparison(long, wide, fp, gain, variants, paper_d, paper, info=None):
+#: A variant "defeats detection" when its mean rate is at most this fraction of the clean baseline's.
+DEFEAT_FRACTION = 0.25
+#: The paper's rate "holds" while it stays within this fraction of its best (a description of its
+#: curve's shape, not a fitted parameter).
+PLATEAU_FRACTION = 0.85
+
+
+def _n_text(g) -> str:
+    lo, hi = int(g["n_visible"].min()), int(g["n_visible"].max())
+    return f"{lo}" if lo == hi else f"{lo}-{hi}"
+
+
+def _diff_text(r) -> str:
+    return f"{r['diff']:+.3f} [{r['diff_lo']:+.3f}, {r['diff_hi']:+.3f}]"
+
+
+def _fp_ci(r) -> str:
+    from mirrorbench.bench.scoring import wilson_ci
+
+    k = round(r.fp_rate * r.n_frames)
+    lo, hi = wilson_ci(k, r.n_frames)
+    return rate_ci(r.fp_rate, lo, hi, 3)
+
+
+def _outcomes(info, frames):
+    from mirrorbench.bench.analysis import frame_outcomes, with_points
+
+    oc = with_points(frame_outcomes(frames, ("point",)), info)
+    return oc.drop(columns=["point"])
+
+
+def _comparison(long, wide, fp, gain, variants, paper_d, paper_fps, info, oc, frames):
+    from mirrorbench.bench.analysis import paired_summary
+
     out = []
-    pa = dict(zip(paper_d, paper["OpenCV + CRA"]))
-    pb = dict(zip(paper_d, paper["OpenCV"]))
-    best = max(paper["OpenCV + CRA"])
-    p_drop = drop_off(np.array(paper_d), np.array(paper["OpenCV + CRA"]))
+    pa = dict(zip(paper_d, paper_fps["OpenCV + CRA"]))
+    pb = dict(zip(paper_d, paper_fps["OpenCV"]))
+    best = max(paper_fps["OpenCV + CRA"])
+    p_drop = drop_off(np.array(paper_d), np.array(paper_fps["OpenCV + CRA"]))
     dists = sorted(long["distance_cm"].unique())
-    out.append(f"- **Paper's shape.** Its OpenCV + CRA rate holds at 75-86 fps up to 340 cm, falls to "
-               f"{pa[360]:g} / {pa[380]:g} / {pa[400]:g} / {pa[420]:g} fps at 360-420 cm "
-               f"(below half its best, {best:g} fps, from {p_drop:.0f} cm); OpenCV alone: "
-               f"{pb[360]:g} / {pb[380]:g} / {pb[400]:g} / {pb[420]:g}. CRA adds "
-               f"{np.mean([pa[d] - pb[d] for d in dists if d in pa]):+.1f} fps on average over our distances "
-               f"({', '.join(str(d) for d in dists)} cm), i.e. "
-               f"{np.mean([(pa[d] - pb[d]) / pa[d] for d in dists if d in pa]) * 100:.0f} % of its rate.")
+    plateau = []
+    for d in paper_d:
+        if pa[d] < PLATEAU_FRACTION * best:
+            break
+        plateau.append(d)
+    rest = [d for d in paper_d if d > plateau[-1]] if plateau else list(paper_d)
+    ours = [d for d in dists if d in pa]
+    out.append(f"- **Paper's shape** ({paper.TABLE1_SOURCE}). Its OpenCV + CRA rate stays within "
+               f"{(1 - PLATEAU_FRACTION) * 100:.0f} % of its best ({best:g} fps) up to {plateau[-1]} cm "
+               f"({min(pa[d] for d in plateau):.0f}-{max(pa[d] for d in plateau):.0f} fps), then falls to "
+               + " / ".join(f"{pa[d]:g}" for d in rest) + f" fps at {rest[0]}-{rest[-1]} cm (below half its best from "
+               f"{p_drop:.0f} cm); OpenCV alone: " + " / ".join(f"{pb[d]:g}" for d in rest) + "."
+               + (f" CRA adds {np.mean([pa[d] - pb[d] for d in ours]):+.1f} fps on average over our distances "
+                  f"({', '.join(str(d) for d in ours)} cm), i.e. "
+                  f"{np.mean([(pa[d] - pb[d]) / pa[d] for d in ours]) * 100:.0f} % of its rate." if ours else ""))
     det = "opencv+cra"
     for v in variants:
         w = wide[(wide["variant"] == v) & (wide["detector"] == det)]
         if not len(w):
             continue
         w = w.iloc[0]
+        g = long[(long["variant"] == v) & (long["detector"] == det)]
+        k, n = int(round((g["detection_rate"] * g["n_visible"]).sum())), int(g["n_visible"].sum())
         far = ", ".join(f"{d} cm {_f(w.get(f'{d}cm'))}" for d in dists[-3:])
-        out.append(f"- `{v}`: mean {_f(w['mean_visible'])}, far end {far}, drop-off {_drop_text(w)}.")
-    clean = wide[(wide["variant"] == "clean") & (wide["detector"] == det)]
-    if len(clean):
-        c = float(clean["mean_visible"].iloc[0])
+        from mirrorbench.bench.markdown import wilson_text
+
+        out.append(f"- `{v}`: {wilson_text(k, n)} over all distances, far end {far}, drop-off {_drop_text(w)}.")
+    if "clean" in variants:
         moves = []
         for v in variants:
             if v == "clean":
                 continue
-            w = wide[(wide["variant"] == v) & (wide["detector"] == det)]
-            if len(w):
-                moves.append((float(w["mean_visible"].iloc[0]) - c, v))
-        moves.sort()
+            t = paired_summary(oc, frames_with_points(info, frames), [], "variant", v, "clean", n_boot=200)
+            t = t[t["detector"] == det]
+            if len(t):
+                moves.append((float(t["diff"].iloc[0]), v, t.iloc[0]))
+        moves.sort(key=lambda m: m[0])
         if moves:
-            out.append("- **Which effect moves the curve** (mean OpenCV + CRA rate minus the clean baseline's "
-                       f"{c:.2f}): " + ", ".join(f"`{v}` {d:+.2f}" for d, v in moves) + ".")
+            out.append("- **Which effect moves the curve** (OpenCV + CRA success, the variant minus `clean` on the "
+                       "same frames over all distances, Newcombe 95 % interval and exact McNemar test): "
+                       + ", ".join(f"`{v}` {_diff_text(r)} ({pvalue(r['p_mcnemar'])})" for _, v, r in moves) + ".")
     for v, label in (("clean", "clean baseline"), ("all", "everything together"),
                      ("all_but_shadow", "everything but the shadow")):
         w = wide[(wide["variant"] == v) & (wide["detector"] == det)]
         if len(w):
             out.append(f"- **Drop-off, {label} (`{v}`) vs the paper**: " + _drop_text(w.iloc[0])
                        + f" (paper: from {p_drop:.0f} cm, same criterion applied to its fps).")
+    c = wide[(wide["variant"] == "clean") & (wide["detector"] == det)]
     for v in variants:
         w = wide[(wide["variant"] == v) & (wide["detector"] == det)]
-        c = wide[(wide["variant"] == "clean") & (wide["detector"] == det)]
         if v != "clean" and len(w) and len(c) and float(c["mean_visible"].iloc[0]) > 0 \
-                and float(w["mean_visible"].iloc[0]) <= 0.25 * float(c["mean_visible"].iloc[0]):
+                and float(w["mean_visible"].iloc[0]) <= DEFEAT_FRACTION * float(c["mean_visible"].iloc[0]):
+            both = all(float(wide[(wide["variant"] == v) & (wide["detector"] == d)]["mean_visible"].iloc[0])
+                       <= DEFEAT_FRACTION * float(wide[(wide["variant"] == "clean") & (wide["detector"] == d)]["mean_visible"].iloc[0])
+                       for d in set(wide["detector"]))
             out.append(f"- **`{v}` defeats detection** (mean {float(w['mean_visible'].iloc[0]):.2f} vs clean "
-                       f"{float(c['mean_visible'].iloc[0]):.2f}, both detectors" + (
-                           "; `realism_crops.png` shows the marker under it" if v in ("shadow", "all") else "")
-                       + ")." + (" The shadow's edge runs across the marker's white frame and black border; a "
-                                 "likely cause (not examined further here) is that in the shadowed corner the white "
-                                 "frame is about as dark as the lit floor, so the outline no longer thresholds to "
-                                 "one closed quad. The same board in `all` gives the same result."
-                                 if v == "shadow" else ""))
-    if len(gain):
-        g = {r.variant: r.cra_gain for r in gain.itertuples()}
-        out.append("- **CRA gain** in detection rate, ours: " + ", ".join(f"`{v}` {g[v]:+.3f}" for v in variants if v in g)
-                   + ". The paper's gain is in fps and includes frames where OpenCV finds nothing at all; ours "
-                   "counts extra correctly cornered frames only.")
+                       f"{float(c['mean_visible'].iloc[0]):.2f}: at most {DEFEAT_FRACTION:g} x the baseline, "
+                       + ("for every detector" if both else "for OpenCV + CRA") + ")"
+                       + ("; `realism_crops.png` shows the marker under it." if (info.get("_crops") and v in variants) else "."))
     fpc = fp[fp["detector"] == det]
     if len(fpc):
         n_other = int(fpc["n_false_other"].sum())
+        n_fr = int(fpc["n_frames"].iloc[0])
+        vs = info.get("variant_scenes") or {}
+        clutter = ", ".join(f"`{v}` {len(vs[v].get('distractors', []))}" for v in variants if v in vs)
         out.append("- **False positives** (OpenCV + CRA, frames with a false detection): "
                    + ", ".join(f"`{r.variant}` {r.fp_rate:.2f}" for r in fpc.itertuples()) + ". "
                    + (f"Every one of them ({int(fpc['n_false'].sum())}) is the marker's own ID with a corner out of "
-                      "tolerance, none a spurious quad: the square-edged clutter (dark floor mats of the marker's "
-                      "size, a box, a desk top) and the shadow produced no false detection. OpenCV decodes no clutter, "
-                      "and CRA, which runs only on frames where OpenCV finds nothing ("
+                      f"tolerance, none a spurious quad, though the scenes hold distractor boxes/slabs ({clutter}). "
+                      "CRA, which runs only on frames where OpenCV finds nothing ("
                       + ", ".join(f"`{r.variant}` {int(r.n_frames_opencv_none)}" for r in fpc.itertuples()
                                   if hasattr(r, "n_frames_opencv_none") and r.n_frames_opencv_none == r.n_frames_opencv_none)
-                      + " such frames), returned "
-                      + f"{int(fpc['n_cra_detections'].sum())} quads there, every one on the marker: on these "
-                      "frames the clutter never passed CRA's candidate tests (a small sample: "
-                      f"{int(fpc['n_frames'].iloc[0])} frames per variant, so a false-quad rate below about "
-                      f"{3 / max(1, int(fpc['n_frames'].iloc[0])):.2f} per frame is all this run can exclude)."
+                      + f" such frames), returned {int(fpc['n_cra_detections'].sum())} quads there, every one on the "
+                      f"marker. With 0 spurious quads in {n_fr} frames per variant, the 95 % upper bound of the "
+                      f"spurious-quad rate is {1 - 0.05 ** (1 / max(1, n_fr)):.3f} per frame (exact, one-sided)."
                       if n_other == 0 else
                       f"{n_other} of {int(fpc['n_false'].sum())} are spurious (another ID or an ID-less CRA quad: "
-                      + ", ".join(f"`{r.variant}` {int(r.n_false_other)} in {int(r.n_frames)} frames" for r in fpc.itertuples() if r.n_false_other > 0)
+                      + ", ".join(f"`{r.variant}` {int(r.n_false_other)} in {int(r.n_frames)} frames"
+                                  for r in fpc.itertuples() if r.n_false_other > 0)
                       + "); the rest are the marker's own ID with a corner out of tolerance (a mislocated true "
                       "detection). CRA runs only on frames where OpenCV finds nothing ("
                       + ", ".join(f"`{r.variant}` {int(r.n_frames_opencv_none)}" for r in fpc.itertuples())
@@ -326,28 +412,45 @@ def _comparison(long, wide, fp, gain, variants, paper_d, paper, info=None):
         from mirrorbench.bench.scoring import wilson_ci
 
         lo, hi = wilson_ci(n / 2, n)
+        n_var = int(long[(long["variant"] == variants[0]) & (long["detector"] == det)]["n_visible"].sum())
         out.append(f"- **Sample size.** {n} frames per point: the 95 % interval of a 0.50 rate is {lo:.2f}-{hi:.2f} "
-                   "(`realism_points.csv` has every interval), so single-point differences below about 0.3 are "
-                   "within noise; the means over the distances and the consistent far-end trends are what to read.")
-    vs = (info or {}).get("variant_scenes") or {}
-    mot = next((vs[v] for v in variants if v in vs and vs[v]["sensor"]["blur"]["enabled"]), None)
+                   f"(every interval is in the tables and `realism_points.csv`); the paired comparisons above use the "
+                   f"{n_var} frames of a variant over all distances.")
+    vsc = info.get("variant_scenes") or {}
+    mot = next((v for v in variants if v in vsc and vsc[v]["sensor"]["blur"]["enabled"]), None)
     if mot:
-        from mirrorbench.optics.camera import CameraModel
+        from mirrorbench.config.scene import scene_from_dict
 
-        b = mot["sensor"]["blur"]
-        fy = CameraModel.tello().fy * mot["camera"].get("scale", 1.0)
-        single = wide[(wide["detector"] == det) & ~wide["variant"].isin(["clean", "all"])]
-        worst = single.sort_values("mean_visible")["variant"].iloc[0] if len(single) else ""
-        mv = next((v for v in variants if v in vs and vs[v] is mot), "")
-        out.append("- **Motion blur's amplitude is an assumption**"
-                   + (" (and blur is the single effect that moves the curve most here)" if worst == mv else "") + ": "
-                   f"{b['vibration_deg']:g} deg at {b['vibration_hz']:g} Hz sweeps the image over "
-                   f"2 x {b['vibration_deg']:g} deg x fy = {2 * math.radians(b['vibration_deg']) * fy:.1f} px peak to "
-                   "peak during the exposure, comparable to one cell of the marker's foreshortened height at 340-420 "
-                   "cm. The paper does not give the tripod-mounted Tello's vibration; the value is the rig's assumed "
-                   "frame-to-frame jitter reused as the in-frame amplitude (not measured, not fitted). Set "
-                   "`sensor.blur.vibration_deg` to a measured value to replace it.")
+        s = vsc[mot]
+        b = s["sensor"]["blur"]
+        fy = scene_from_dict(s, "<run.json>").camera_model().fy
+        sweep = 2 * math.radians(b["vibration_deg"]) * fy
+        far = dists[-3:]
+        cells = []
+        for d in far:
+            f = frames[(frames["marker"] == "outer") & frames["in_view"] & (frames["variant"] == mot)
+                       & ((frames["rig.distance_m"] * 100).round() == d)] if "variant" in frames.columns else frames[:0]
+            if len(f):
+                h = s["rig"]["height_m"]
+                cells.append(f"{float(f['side_px'].median()) * h / math.hypot(h, d / 100) / CELLS:.1f} px at {d} cm")
+        jit = s["motion"]["jitter_angle_deg"]
+        out.append(f"- **Motion blur's amplitude is an assumption**: {b['vibration_deg']:g} deg at "
+                   f"{b['vibration_hz']:g} Hz sweeps the image over 2 x {b['vibration_deg']:g} deg x fy = "
+                   f"{sweep:.1f} px peak to peak during the exposure"
+                   + (f"; one cell of the marker, foreshortened, is about {', '.join(cells)} (median side x "
+                      "sin(elevation) / cells across)" if cells else "")
+                   + ". The paper does not give the tripod-mounted Tello's vibration; "
+                   + (f"the value equals the rig's frame-to-frame jitter (`motion.jitter_angle_deg` = {jit:g} deg), "
+                      "reused as the in-frame amplitude (not measured, not fitted)." if jit == b["vibration_deg"] else
+                      f"the rig's frame-to-frame jitter is {jit:g} deg (`motion.jitter_angle_deg`).")
+                   + " Set `sensor.blur.vibration_deg` to a measured value to replace it.")
     return out
+
+
+def frames_with_points(info, frames):
+    from mirrorbench.bench.analysis import with_points
+
+    return with_points(frames, info)
 
 
 def _drop_text(w, short: bool = False) -> str:
