@@ -147,14 +147,27 @@ def paired_run(tmp_path_factory):
             made.append(self.renderer)
         return self.renderer
 
+    budget_calls = []
+
+    def noise_budget(scene, spp, seeds=(1, 2), reference_spp=None):
+        """Stand-in for mirrorbench.sensor.noise_budget.noise_budget (one row per region)."""
+        budget_calls.append((scene.rig.distance_m, spp, seeds))
+        return pd.DataFrame({"region": ["lit floor", "marker white"], "render_noise_rel": [0.02, 0.01],
+                             "shot_noise_rel": [0.013, 0.006]})
+
+    import sys
+    import types
+
     mp = pytest.MonkeyPatch()
     mp.setattr(runner.RendererPool, "get", get)
+    mp.setitem(sys.modules, "mirrorbench.sensor.noise_budget", types.SimpleNamespace(noise_budget=noise_budget))
     try:
         rc = main(["run", str(d / "paired.toml"), "--out", str(d / "out"), "--cache", str(d / "cache"),
                    "--no-progress"])
     finally:
         mp.undo()
     assert rc == 0
+    assert budget_calls == [(2.6, 16, (1, 2)), (2.8, 16, (1, 2))]   # once per default point, default spp
     return d / "out", made
 
 
@@ -190,4 +203,6 @@ def test_paired_report_counts_match_a_recount_of_the_frames(paired_run):
     assert "rendered at 1024 spp" in text and f"over {int(pooled['n'])} pairs" in text
     assert ("**a significant difference at the 0.05 level**" in text) == bool(pooled["p_mcnemar"] < 0.05
                                                                              or pooled["err_p_wilcoxon"] < 0.05)
-    assert "Not measured in this run" in text
+    # the noise budget measured by `run` (stand-in) is shown per point and region
+    nb = pd.read_csv(out / "noise_budget.csv")
+    assert list(nb["rig.distance_m"]) == [2.6, 2.6, 2.8, 2.8] and "| 2.6000 | lit floor | 0.0200 | 0.0130 |" in text

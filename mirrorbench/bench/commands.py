@@ -44,6 +44,10 @@ def _run(args) -> int:
     t0 = time.perf_counter()
     run_experiment(exp, out, quick=args.quick, cache_dir=args.cache, progress=not args.no_progress,
                    reuse_stale=args.reuse_stale, clean=args.clean)
+    if exp.report == "spp_convergence":   # measurements the report shows but must not render itself
+        from mirrorbench.bench.reports.spp_convergence import measure_noise_budget
+
+        measure_noise_budget(exp, out, quick=args.quick, clean=args.clean)
     readme = write_report(out)
     print(f"mirrorbench run: {exp.name} done in {time.perf_counter() - t0:.0f} s -> {readme}", file=sys.stderr)
     return 0

@@ -24,9 +24,15 @@ KINDS = ("detection", "table1", "pose_accuracy", "range", "coverage", "spp_conve
 
 
 def write_report(out_dir) -> Path:
-    """Regenerate every report file in ``out_dir`` from its tables; returns the README path."""
-    info, frames, poses, dets = load_results(out_dir)
+    """Regenerate every report file in ``out_dir`` from its tables; returns the README path.
+    A calibration study's folder (``run.json`` with ``"study": "calibration"``) is rebuilt by
+    :func:`mirrorbench.calib.report.write_readme` from its CSVs."""
     out = Path(out_dir)
+    if _study(out) == "calibration":
+        from mirrorbench.calib.report import write_readme
+
+        return write_readme(out)
+    info, frames, poses, dets = load_results(out_dir)
     kind = info["experiment"].get("report", "detection")
     if kind not in KINDS:
         raise InputError(f"{out / 'run.json'}: unknown report kind {kind!r} (one of {', '.join(KINDS)})")
@@ -36,3 +42,13 @@ def write_report(out_dir) -> Path:
     text = writer(info, frames, poses, dets, pts, out)
     (out / "README.md").write_text(text)
     return out / "README.md"
+
+
+def _study(out: Path) -> str | None:
+    """The ``study`` named in ``out/run.json`` (None for an experiment's results or no run.json)."""
+    import json
+
+    try:
+        return json.loads((out / "run.json").read_text()).get("study")
+    except (OSError, ValueError, AttributeError):
+        return None

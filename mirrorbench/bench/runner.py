@@ -35,6 +35,9 @@ import numpy as np
 from mirrorbench import __version__
 from mirrorbench.bench import scoring
 from mirrorbench.bench.experiment import CLEAN_OVERRIDES, Experiment, config_hash, point_scene
+# the rendering-code hash (and DATASET_CODE, re-exported) live in dataset/ so that the calibration
+# study, before bench in the stage order, records it too
+from mirrorbench.dataset.provenance import DATASET_CODE, dataset_code_hash  # noqa: F401
 from mirrorbench.errors import InputError, MirrorbenchError
 
 FRAME_COLUMNS = (
@@ -101,27 +104,6 @@ def make_detector(name: str, camera, geometry, marker=None):
 
 
 # ----------------------------------------------------------------------------- datasets
-#: Source that determines a dataset's images and ground truth (evaluation code is not in the key:
-#: detection and scoring always rerun).
-DATASET_CODE = ("render", "dataset", "optics", "markers", "config", "sensor", "transforms.py")
-
-
-def dataset_code_hash() -> str:
-    """Hash of the rendering / ground-truth source files, so a code change invalidates the cache."""
-    import hashlib
-
-    root = Path(__file__).resolve().parents[1]
-    h = hashlib.sha256()
-    for name in DATASET_CODE:
-        p = root / name
-        files = sorted(p.rglob("*.py")) if p.is_dir() else [p]
-        for f in files:
-            if f.is_file():
-                h.update(str(f.relative_to(root)).encode())
-                h.update(f.read_bytes())
-    return h.hexdigest()[:16]
-
-
 def dataset_key(scene, frames: int, spp: int, seed: int) -> str:
     """Cache key of a dataset's CONFIG (scene at the point, frames, spp, seed, version)."""
     return config_hash({"scene": scene.to_dict(), "frames": frames, "spp": spp, "seed": seed,

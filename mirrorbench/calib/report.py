@@ -280,7 +280,7 @@ def propagation_table(st: PropagationStudy, tilt_nominal_deg: float = 30.0) -> p
 
 
 # ------------------------------------------------------------------------------- report
-def _plots(out: Path, he: dict, mi: dict, pr: pd.DataFrame) -> list[str]:
+def _plots(out: Path, he: dict, mi: dict, pr: pd.DataFrame, exp: CalibrationExperiment) -> list[str]:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -332,7 +332,7 @@ def _plots(out: Path, he: dict, mi: dict, pr: pd.DataFrame) -> list[str]:
     ax.axhline(0.2, color="k", lw=0.5, ls="--")
     ax.set_xlabel("number of views")
     ax.set_ylabel("error (deg)")
-    ax.set_title("Mirror-plane error vs number of views (31.5 deg mirror)")
+    ax.set_title(f"Mirror-plane error vs number of views ({exp.mirror.tilt_true_deg:g} deg mirror)")
     ax.legend()
     _save(fig, out, "mirror_views.png", files)
 
@@ -340,7 +340,7 @@ def _plots(out: Path, he: dict, mi: dict, pr: pd.DataFrame) -> list[str]:
     for e, grp in pr.groupby("tilt_err_deg"):
         ax.plot(grp["range_m"], grp["err_cm"], "o-", label=f"model, tilt error {e} deg")
     rr = mi["renders"]
-    e_true = abs(MirrorStudy().tilt_true_deg - MirrorStudy().tilt_nominal_deg)
+    e_true = abs(exp.mirror.tilt_true_deg - exp.mirror.tilt_nominal_deg)
     ax.scatter(rr["range_m"], rr["err_nominal_measured_cm"], marker="x", color="k",
                label=f"renders, nominal mirror ({e_true} deg off), range from lens")
     ax.set_xlabel("range along the top-view ray (m)")
@@ -354,10 +354,9 @@ def _plots(out: Path, he: dict, mi: dict, pr: pd.DataFrame) -> list[str]:
 def _md(df: pd.DataFrame, floatfmt: str = "%.3f") -> str:
     cols = list(df.columns)
     lines = ["| " + " | ".join(str(c) for c in cols) + " |", "|" + "---|" * len(cols)]
-    for _, r in df.iterrows():
+    for r in df.itertuples(index=False):   # keeps each column's type (ints stay ints)
         cells = []
-        for c in cols:
-            x = r[c]
+        for x in r:
             cells.append(floatfmt % x if isinstance(x, (float, np.floating)) and np.isfinite(x) else str(x))
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
@@ -365,10 +364,19 @@ def _md(df: pd.DataFrame, floatfmt: str = "%.3f") -> str:
 
 def write_report(exp: CalibrationExperiment, config_path: str = "experiments/calibration.toml",
                  root: Path | None = None, log=print) -> Path:
+    """Run the studies (renders), write their CSVs and ``run.json`` into ``exp.out_dir`` and the
+    README from them (:func:`write_readme`); returns the output folder."""
+    import json
+    import os
+    import platform
+
+    from mirrorbench.dataset.provenance import dataset_code_hash
+
     root = Path(root) if root else Path.cwd()
     out = root / exp.out_dir
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
+    code = dataset_code_hash()[:8]
     log("hand-eye studies (rendered) ...")
     he = handeye_studies(exp.handeye, log)
     log("mirror studies (rendered) ...")
@@ -377,8 +385,57 @@ def write_report(exp: CalibrationExperiment, config_path: str = "experiments/cal
     for name, df in (("handeye_noise", he["noise"]), ("handeye_drift", he["drift"]), ("handeye_motions", he["motions"]),
                      ("mirror_views", mi["views"]), ("propagation", pr), ("propagation_renders", mi["renders"])):
         df.to_csv(out / f"{name}.csv", index=False)
-    plots = _plots(out, he, mi, pr)
-    elapsed = time.perf_counter() - t0
+    end = dataset_code_hash()[:8]
+    info = {"study": "calibration", "config": dataclasses.asdict(exp), "config_file": str(config_path),
+            "elapsed_s": time.perf_counter() - t0, "handeye_frames": he["frames"],
+            "dataset_code_hash": code if code == end else None, "reuse_stale": False,
+            "machine": {"platform": platform.platform(), "cpu_count": os.cpu_count()},
+            "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+    (out / "run.json").write_text(json.dumps(info, indent=2))
+    write_readme(out)
+    log(f"wrote {out / 'README.md'} ({info['elapsed_s']:.0f} s)")
+    return out
+
+
+def _read_tables(out: Path) -> dict:
+    t = {n: pd.read_csv(out / f"{n}.csv") for n in ("handeye_noise", "handeye_drift", "handeye_motions", "mirror_views",
+                                                   "propagation", "propagation_renders")}
+    for n in ("handeye_noise", "handeye_drift", "handeye_motions"):
+        t[n]["refused"] = t[n]["refused"].astype("string").fillna("").astype(str)
+    return t
+
+
+def _refusal_text(df: pd.DataFrame, col: str, unit: str = "") -> str:
+    """Which settings had refused runs, how many, and the distinct messages' heads."""
+    bad = df[df["refused"] != ""]
+    if not len(bad):
+        return "no run was refused"
+    parts = []
+    for v, g in bad.groupby(col, sort=True):
+        n = int((df[col] == v).sum())
+        msgs = sorted({m.split(";")[0].split(":")[-1].strip() for m in g["refused"]})
+        parts.append(f"at {v:g}{unit}: {len(g)} of {n} refused ({'; '.join(msgs)})")
+    return "; ".join(parts)
+
+
+def write_readme(out) -> Path:
+    """README.md (and the plots) of a calibration study from its CSVs and ``run.json`` alone (no
+    rendering): ``mirrorbench report reports/calibration`` calls this."""
+    import inspect
+    import json
+
+    from mirrorbench.calib.handeye import MotionCheck
+    from mirrorbench.calib.sequence import PAPER_ORDER, SequenceConfig
+    from mirrorbench.calib.simulate import MirrorSessionConfig
+
+    out = Path(out)
+    info = json.loads((out / "run.json").read_text())
+    exp = build(CalibrationExperiment, info["config"], str(out / "run.json"))
+    t = _read_tables(out)
+    he = {"noise": t["handeye_noise"], "drift": t["handeye_drift"], "motions": t["handeye_motions"]}
+    mi = {"views": t["mirror_views"], "renders": t["propagation_renders"]}
+    pr = t["propagation"]
+    plots = _plots(out, he, mi, pr, exp)
 
     noise = _summ(he["noise"], ["noise_deg"])
     drift = _summ(he["drift"], ["drift_deg_per_min", "drift_fit"])
@@ -386,7 +443,7 @@ def write_report(exp: CalibrationExperiment, config_path: str = "experiments/cal
     mo_ok = _summ(mo, ["motion_set", "n_motions"]) if (mo["refused"] == "").any() else pd.DataFrame()
     refused = mo[mo["refused"] != ""][["motion_set", "seed", "refused"]].drop_duplicates("motion_set")
     mv = mi["views"].assign(abs_tilt_err_deg=mi["views"]["tilt_err_deg"].abs()).groupby("n_views").agg(
-        tilt_err_mean_deg=("tilt_err_deg", "mean"), abs_tilt_err_max_deg=("abs_tilt_err_deg", "max"),
+        n=("seed", "size"), tilt_err_mean_deg=("tilt_err_deg", "mean"), abs_tilt_err_max_deg=("abs_tilt_err_deg", "max"),
         normal_err_mean_deg=("normal_err_deg", "mean"), offset_err_mean_mm=("offset_err_mm", "mean"),
         rms_px_mean=("rms_px", "mean")).reset_index()
     rr = mi["renders"]
@@ -396,40 +453,72 @@ def write_report(exp: CalibrationExperiment, config_path: str = "experiments/cal
                           "measured/model ratio mean": (rr["err_nominal_measured_cm"] / rr["err_nominal_predicted_cm"]).mean(),
                           "calibrated plane mean (cm)": rr["err_calibrated_cm"].mean(),
                           "true plane mean (cm)": rr["err_true_mirror_cm"].mean()}])
-    per1m = pr[(pr["tilt_err_deg"] == 1.0) & (pr["range_m"] == 1.0)]
+    per1m = pr[np.isclose(pr["tilt_err_deg"], 1.0) & np.isclose(pr["range_m"], 1.0)]
     st = exp.handeye
-    text = f"""# Calibration study (issue 6)
+    seq = SequenceConfig()
+    nominal = seq.mount_nominal
+    true_mount = CameraMount(pitch_deg=st.true_pitch_deg, roll_deg=st.true_roll_deg)
+    off_deg = math.degrees(rotation_angle(true_mount.T_body_cam[:3, :3], nominal.T_body_cam[:3, :3]))
+    imu = seq.imu
+    stat = {k: v.default for k, v in inspect.signature(detect_stationary).parameters.items()
+            if v.default is not inspect.Parameter.empty}
+    per_hold = seq.hold_s * imu.rate_hz - 2 * stat["trim"]
+    chk = MotionCheck()
+    yaw, roll, pitch = seq.amplitudes_deg
+    first = "-".join(map(str, PAPER_ORDER[:5]))
+    second = "-".join(map(str, PAPER_ORDER[5:]))
+    board = seq.board
+    ms = MirrorSessionConfig()
+    hv = [v[0] for v in ms.views]
+    hd = [v[1] for v in ms.views]
+    hp = [v[2] for v in ms.views]
+    park = noise.set_index("noise_deg")["err_park_deg_mean"]
+    zero_worse = 0.0 in park.index and len(park) > 1 and park.loc[0.0] > park.drop(0.0).min()
+    code = info.get("dataset_code_hash")
+    prov = (f"rendering code `{code}` (`dataset_code_hash`), no dataset cached or reused"
+            if code else "**rendering code not recorded**"
+            + (f" ({info['note']})" if info.get("note") else ""))
+    e_true = abs(exp.mirror.tilt_true_deg - exp.mirror.tilt_nominal_deg)
+    text = f"""# Calibration study
 
-Generated by `.venv/bin/python -m mirrorbench.calib.report {config_path}` in {elapsed:.0f} s
-({he['frames']} hand-eye frames at camera.scale {st.scale}, {st.spp} spp; mirror frames at camera.scale
+Generated by `.venv/bin/python -m mirrorbench.calib.report {info.get('config_file', 'experiments/calibration.toml')}` in {info['elapsed_s']:.0f} s
+({info['handeye_frames']} hand-eye frames at camera.scale {st.scale}, {st.spp} spp; mirror frames at camera.scale
 {exp.mirror.scale}, {exp.mirror.spp} spp; all images RENDERED with Mitsuba, corners by
-`cv2.findChessboardCornersSB`, board poses by `cv2.solvePnP` IPPE + LM). Seeds: {list(st.seeds)}.
+`cv2.findChessboardCornersSB`, board poses by `cv2.solvePnP` IPPE + LM). Seeds: {[int(v) for v in st.seeds]} (hand-eye),
+{[int(v) for v in exp.mirror.seeds]} (mirror). Provenance: {prov}. Sample sizes: every table row gives `n_ok` of `n_runs` runs
+(one per seed) or `n` (seeds).
 
 ## Set-up
 
-- True mount: camera pitch {st.true_pitch_deg} deg, roll {st.true_roll_deg} deg (nominal 10 / 0): the nominal mount is
-  0.86 deg off. Only the ROTATION is calibrated: the Tello IMU reports attitude, never position, so the
-  translation is unobservable and `T_body_cam`'s translation is the nominal mount's.
-- Motions: the paper's 1-2-1-3-1 (pan +/-20 deg) then 4-5-4-6-4 (4 = roll 15 deg, 5/6 = pitch +/-15 deg from 4),
-  the tripod moved so the optical axis stays on a 9x6-corner, 5 cm checkerboard 0.8 m away; 3 s holds, 2 s
-  cosine-eased moves. IMU: 10 Hz, integer degrees (Tello SDK), white noise (1 sigma, before rounding), yaw
-  drift (default {st.default_drift_deg_per_min} deg/min), Z-Y-X Euler in a level nav frame.
-- Stationary intervals: windowed least-squares rate <= 2 deg/s for >= 10 samples (1 s); images paired by
-  timestamp. The IMU yaw drift is fitted jointly with the rotation (scipy least squares) and removed
-  before the five `cv2.calibrateHandEye` methods run (see `mirrorbench/calib/handeye.py` for how each
-  method gets a translation-consistent pure-rotation problem).
-- Refusals: < 3 intervals, motions < 3 deg, axis spread s2/s1 < 0.15 (one rotation axis), IMU/camera
-  motion-angle mismatch > 3 deg (mis-pairing), residual RMS > 2 deg.
+- True mount: camera pitch {st.true_pitch_deg} deg, roll {st.true_roll_deg} deg (nominal {nominal.pitch_deg:g} /
+  {nominal.roll_deg:g}): the nominal mount is {off_deg:.2f} deg off. Only the ROTATION is calibrated: the Tello IMU
+  reports attitude, never position, so the translation is unobservable and `T_body_cam`'s translation is the
+  nominal mount's.
+- Motions: the paper's {first} (pan +/-{yaw:g} deg) then {second} (4 = roll {roll:g} deg, 5/6 = pitch
+  +/-{pitch:g} deg from 4), the tripod moved so the optical axis stays on a {board.cols}x{board.rows}-corner,
+  {board.square_m * 100:g} cm checkerboard {seq.distance_m:g} m away; {seq.hold_s:g} s holds, {seq.motion_s:g} s
+  cosine-eased moves. IMU: {imu.rate_hz:g} Hz, quantised to {imu.quantum_deg:g} deg (Tello SDK), white noise
+  (1 sigma, before rounding), yaw drift (default {st.default_drift_deg_per_min} deg/min), Z-Y-X Euler in a level
+  nav frame.
+- Stationary intervals: windowed least-squares rate <= {stat['max_rate_deg_s']:g} deg/s for >=
+  {stat['min_samples']} samples ({stat['min_samples'] / imu.rate_hz:g} s), {stat['trim']} samples trimmed at each
+  end; images paired by timestamp. The IMU yaw drift is fitted jointly with the rotation (scipy least squares)
+  and removed before the five `cv2.calibrateHandEye` methods run (see `mirrorbench/calib/handeye.py` for how
+  each method gets a translation-consistent pure-rotation problem).
+- Refusals: < {chk.min_intervals} intervals, motions < {chk.min_motion_deg:g} deg, axis spread s2/s1 <
+  {chk.min_axis_spread:g} (one rotation axis), IMU/camera motion-angle mismatch > {chk.max_angle_mismatch_deg:g}
+  deg (mis-pairing), residual RMS > {chk.max_residual_deg:g} deg.
 
 ## Hand-eye rotation error vs IMU noise (deg; paper motion set, drift {st.default_drift_deg_per_min} deg/min fitted)
 
 {_md(noise)}
 
-Zero noise is not the best case: without noise the integer rounding of each hold is a fixed bias (up to
-0.5 deg per angle) that the hold's mean cannot remove; a little noise dithers the rounding and the mean
-over the ~26 samples of a hold recovers sub-degree attitude. `n_ok` < `n_runs`: refused runs (message in
-`handeye_noise.csv`): at 1 deg of noise the 2 deg/s stationary test splits or misses holds, and the runs
-left with too few intervals or a single rotation axis are refused rather than calibrated.
+""" + ((f"""Zero noise is not the best case here (park: {park.loc[0.0]:.3f} deg at 0 vs {park.drop(0.0).min():.3f} deg
+at {park.drop(0.0).idxmin():g} deg of noise): without noise the rounding to {imu.quantum_deg:g} deg is a fixed bias
+per hold (up to {imu.quantum_deg / 2:g} deg per angle) that the hold's mean cannot remove; a little noise dithers
+the rounding and the mean over the {per_hold:.0f} samples of a hold ({seq.hold_s:g} s x {imu.rate_hz:g} Hz, minus
+the trimmed ends) recovers sub-degree attitude. """) if zero_worse else "") + f"""Refused runs (message in
+`handeye_noise.csv`), by noise level: {_refusal_text(he['noise'], 'noise_deg', ' deg')}.
 
 ![](handeye_noise.png)
 
@@ -451,10 +540,11 @@ Refused motion sets (the message the user gets):
 
 ## Mirror-plane error vs number of views (true tilt {exp.mirror.tilt_true_deg} deg, nominal {exp.mirror.tilt_nominal_deg} deg)
 
-A 7x4-corner, 3.5 cm checkerboard flat on the floor at a known place, seen in the top view from tripod
-poses at known heights 0.75-1.05 m, headings -30..30 deg and body pitch -5..5 deg. The plane (normal,
-offset; camera frame) is the closed-form bisector of the real corners and the mirror view's PnP
-(virtual) corners, refined by least squares on the top-view reprojection. Views drawn at random per seed.
+A {ms.board.cols}x{ms.board.rows}-corner, {ms.board.square_m * 100:g} cm checkerboard flat on the floor at a known
+place, seen in the top view from tripod poses at known heights {min(hv):g}-{max(hv):g} m, headings
+{min(hd):g}..{max(hd):g} deg and body pitch {min(hp):g}..{max(hp):g} deg. The plane (normal, offset; camera frame)
+is the closed-form bisector of the real corners and the mirror view's PnP (virtual) corners, refined by least
+squares on the top-view reprojection. Views drawn at random per seed; `n`: seeds.
 
 {_md(mv)}
 
@@ -465,12 +555,12 @@ offset; camera frame) is the closed-form bisector of the real corners and the mi
 Optics model (`top_view_error_m`: the camera measures the virtual point exactly; mapping it back with a
 mirror that is off by e misplaces it): turning a mirror by e turns the reflected ray by 2e, so the
 position error is about 2 e r at range r from the mirror (plus a small term from the hinge offset).
-**1 deg of mirror tilt -> {per1m['err_cm'].iloc[0]:.2f} cm at 1 m** (2 e r = 3.49 cm).
-
+""" + (f"""**1 deg of mirror tilt -> {per1m['err_cm'].iloc[0]:.2f} cm at 1 m** (2 e r = {per1m['two_e_r_cm'].iloc[0]:.2f} cm).
+""" if len(per1m) else "") + f"""
 {_md(pr)}
 
 Confirmed on renders (the floor board's centre from the top view of each mirror-study frame, with the
-mirror {abs(exp.mirror.tilt_true_deg - exp.mirror.tilt_nominal_deg)} deg off; board centre {rr['range_m'].min():.2f}-{rr['range_m'].max():.2f} m from the lens):
+mirror {e_true:g} deg off; board centre {rr['range_m'].min():.2f}-{rr['range_m'].max():.2f} m from the lens):
 
 {_md(rsum)}
 
@@ -480,12 +570,12 @@ mirror {abs(exp.mirror.tilt_true_deg - exp.mirror.tilt_nominal_deg)} deg off; bo
 
 `handeye_noise.csv`, `handeye_drift.csv`, `handeye_motions.csv` (one row per run, per-method errors
 `err_<method>_deg`; n_ok of n_runs were accepted, the others refused with the message in `refused`),
-`mirror_views.csv`, `propagation.csv`, `propagation_renders.csv`, and the plots
-{", ".join(plots)}.
+`mirror_views.csv`, `propagation.csv`, `propagation_renders.csv`, `run.json` (settings, timing, code hash),
+and the plots {", ".join(plots)}. Rebuild this README from them with `mirrorbench report {exp.out_dir}` (no
+rendering).
 """
     (out / "README.md").write_text(text)
-    log(f"wrote {out / 'README.md'} ({elapsed:.0f} s)")
-    return out
+    return out / "README.md"
 
 
 def main(argv=None) -> int:

@@ -73,7 +73,9 @@ def write(info, frames, poses, dets, pts, out):
     steps = np.diff(sorted(set(per[X])))
     L = ["# Range study: maximum recognition distance", "", "## Setup", ""] + setup_lines(info, pts) + [""]
     L += ["The marker stands upright (perpendicular to the optical axis, facing the drone) and the distance is "
-          f"stepped out ({len(set(per[X]))} distances, steps {steps.min():g}-{steps.max():g} m, "
+          f"stepped out ({len(set(per[X]))} distances, "
+          + (f"step {steps.min():g} m" if np.isclose(steps.min(), steps.max()) else f"steps {steps.min():g}-{steps.max():g} m")
+          + ", "
           f"{fpp_txt} frames "
           "with the marker in view per distance and detector). The **limit** is the distance where the "
           f"recognition rate falls through {thr:g}: a logistic curve of rate vs distance is fitted to every frame "
@@ -147,8 +149,9 @@ def _paper_lines(info, rng, thr) -> list[str]:
         L.append(("CRA does not extend the range here (the two intervals overlap). " if overlap else
                   f"CRA moves the limit by {r1['max_distance_m'] - r0['max_distance_m']:+.2f} m (the intervals do not "
                   "overlap). ")
-                 + f"CRA's perimeter floor is {CRAParams().perimeter_min_px:g} px at 960 px width ({p_min:g} px at this "
-                 f"{width:g} px frame), a {sq:g} px square: a {side * 100:g} cm marker face-on shrinks to that at "
+                 + f"CRA's perimeter floor is {CRAParams().perimeter_min_px:g} px at 960 px width"
+                 + ("" if width == 960 else f" ({p_min:g} px at this {width:g} px frame)")
+                 + f", a {sq:g} px square: a {side * 100:g} cm marker face-on shrinks to that at "
                  f"fx x side / {sq:g} px = {cam.fx:.0f} px x {side:g} m / {sq:g} px = {d_floor:.2f} m, and a contour "
                  f"that includes the white quiet zone ({(sheet - 1) * 100:.0f} % larger) at {d_floor * sheet:.2f} m"
                  + (" -- beyond that CRA cannot take over, whatever OpenCV does." if overlap else "."))

@@ -213,3 +213,44 @@ def _noise_budget(out) -> list[str]:
             "Render noise per image region (two seeds, linear light) next to the sensor model's noise at the same "
             "pixels (`mirrorbench.sensor.noise_budget`), measured by the run at the points named in the table.", "",
             md_table(list(nb.columns), cells), ""]
+
+
+def measure_noise_budget(exp, out, quick: bool = False, clean: bool = False, seeds=(1, 2)) -> bool:
+    """Measure the noise budget (``mirrorbench.sensor.noise_budget.noise_budget``: render noise per
+    image region from two seeds, next to the sensor model's noise) at every distinct default-spp
+    point of an spp-convergence experiment and write ``noise_budget.parquet`` into ``out``.
+    Renders (a few default-spp frames per point); called by ``mirrorbench run``, never by
+    ``mirrorbench report``. Returns False (and writes nothing) when this code has no noise budget."""
+    import pandas as pd
+
+    from mirrorbench.bench.experiment import CLEAN_OVERRIDES, point_scene
+
+    (out / NOISE_BUDGET).unlink(missing_ok=True)   # never leave a previous run's table behind
+    try:
+        from mirrorbench.sensor.noise_budget import noise_budget
+    except ImportError:
+        return False
+    base = exp.base_scene(quick)
+    if clean:
+        base = base.with_overrides(dict(CLEAN_OVERRIDES))
+    spp = exp.n_spp(quick) or base.render.spp
+    tables, seen = [], set()
+    for pt in exp.points(quick):
+        pt = {k: v for k, v in pt.items() if k != "reference"}
+        key = tuple(sorted(pt.items()))
+        if key in seen:
+            continue
+        seen.add(key)
+        sc = point_scene(base, pt, exp.source, exp.variants)
+        if clean:
+            sc = sc.with_overrides(dict(CLEAN_OVERRIDES))
+        t = noise_budget(sc, int(pt.get("render.spp", spp)), seeds=tuple(seeds))
+        tables.append(t.assign(**{k: v for k, v in pt.items()}))
+    if not tables:
+        return False
+    nb = pd.concat(tables, ignore_index=True)
+    cols = [c for c in nb.columns if c.count(".")] + [c for c in nb.columns if not c.count(".")]
+    tmp = out / (NOISE_BUDGET + ".tmp")
+    nb[cols].to_parquet(tmp, index=False)
+    tmp.replace(out / NOISE_BUDGET)
+    return True
