@@ -158,3 +158,31 @@ def test_paired_summary_matches_frames_across_the_condition_column():
     assert (a.n, a.n10, a.n01, a.n11) == (10, 2, 0, 8)
     assert (b.n, b.n10, b.n01, b.n00) == (10, 0, 6, 4) and b.p_mcnemar == pytest.approx(2 / 64)
     assert a.err_n == 8 and a.err_median_diff == pytest.approx(0.2) and b.err_n == 0
+
+
+# ----------------------------------------------------------------------------- medians, provenance
+def test_median_ci_covers_the_true_median_at_least_95_percent():
+    rng = np.random.default_rng(4)
+    for n in (10, 24, 60):
+        cover = 0
+        for _ in range(1500):
+            m, lo, hi = analysis.median_ci(rng.exponential(1.0, n))   # true median ln 2
+            cover += lo <= math.log(2) <= hi
+        assert 0.95 <= cover / 1500 <= 0.99, n
+    assert analysis.median_ci([3.0]) == (3.0, 3.0, 3.0)
+    assert all(math.isnan(v) for v in analysis.median_ci([]))
+
+
+def test_provenance_line_counts_datasets_of_other_code():
+    from mirrorbench.bench.markdown import provenance_lines
+
+    info = {"dataset_code_hash": "ff0796f5", "reuse_stale": False,
+            "datasets": [{"dataset": "cache/s-aaaa-ff0796f5"}, {"dataset": "cache/s-bbbb-3002fd06"},
+                         {"dataset": "cache/s-cccc-ff0796f5/"}]}
+    (text,) = provenance_lines(info)
+    assert "`ff0796f5`" in text and "2 of 3 datasets rendered by it" in text and "**1 by other code** (`3002fd06`" in text
+    assert "no stale dataset reused" in text
+    (text,) = provenance_lines({**info, "reuse_stale": True, "datasets": info["datasets"][:1]})
+    assert "1 of 1" in text and "`--reuse-stale`" in text and "every dataset used carries the recorded code hash" in text
+    (text,) = provenance_lines({"datasets": []})
+    assert "not recorded" in text

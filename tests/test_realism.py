@@ -199,3 +199,26 @@ def test_realism_report_files_and_columns(run_dir):
     for s in ("## Setup", "## Detection rate by variant", "## False positives", "## Comparison with the paper",
               "`link`"):
         assert s in readme
+
+
+@pytest.mark.render
+def test_realism_crops_survive_the_cache(run_dir, tmp_path):
+    """The crops are kept in realism_crops.parquet: without the cached datasets the report draws the
+    same sheet and writes the same README."""
+    import shutil
+
+    from mirrorbench.cli import main
+
+    out = run_dir / "out"
+    assert (out / "realism_crops.parquet").is_file()
+    crops = pd.read_parquet(out / "realism_crops.parquet")
+    assert list(crops["variant"]) == ["clean", "link", "off"] and (crops["height"] > 0).all()
+    for f in ("run.json", "frames.parquet", "detections.parquet", "poses.parquet", "realism_crops.parquet"):
+        shutil.copy2(out / f, tmp_path / f)
+    info = json.loads((tmp_path / "run.json").read_text())
+    for d in info["datasets"]:
+        d["dataset"] = str(tmp_path / "no-such-cache")      # the cache is gone
+    (tmp_path / "run.json").write_text(json.dumps(info))
+    assert main(["report", str(tmp_path)]) == 0
+    assert (tmp_path / "realism_crops.png").read_bytes() == (out / "realism_crops.png").read_bytes()
+    assert "![crops](realism_crops.png)" in (tmp_path / "README.md").read_text()

@@ -423,7 +423,8 @@ def range_limits(outcomes, x_col="rig.distance_m", group_cols=("marker.side_m", 
             elif math.isfinite(last_good):
                 first_fail = d[i]
                 break
-        rows.append({**dict(zip(group_cols, kv)), **r, "last_recognised_m": last_good, "first_failed_m": first_fail,
+        rows.append({**dict(zip(group_cols, kv)), **r, "sweep_min_m": float(d.min()), "sweep_max_m": float(d.max()),
+                     "last_recognised_m": last_good, "first_failed_m": first_fail,
                      "farthest_any_detection_m": float(d[k > 0].max()) if (k > 0).any() else math.nan})
     return pd.DataFrame(rows)
 

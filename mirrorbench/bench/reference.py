@@ -95,8 +95,14 @@ class ReferenceCropRenderer:
         T_cam_marker = inv_T(np.asarray(T_world_body, float) @ self.T_body_cam) @ T_wm
         win = marker_windows(self.camera, self.geometry, T_cam_marker, self.sheet_side_m, self.margin_px)
         for k, (view, (x0, y0, w, h)) in enumerate(sorted(win.items())):
-            crop = self._r.render(T_world_body, T_world_marker, spp=self.reference_spp,
-                                  seed=int(seed) + REFERENCE_SEED_OFFSET + k, crop=(x0, y0, w, h), **kwargs)
+            try:
+                crop = self._r.render(T_world_body, T_world_marker, spp=self.reference_spp,
+                                      seed=int(seed) + REFERENCE_SEED_OFFSET + k, crop=(x0, y0, w, h), **kwargs)
+            except TypeError as e:
+                if "crop" not in str(e):
+                    raise
+                raise InputError("this renderer cannot render a window (Renderer.render(..., crop=(x0, y0, w, h))); "
+                                 "the paired reference frames need it") from None
             crop = np.asarray(crop)
             if crop.shape[:2] != (h, w):
                 raise InputError(f"renderer returned a {crop.shape[1]}x{crop.shape[0]} crop for a {w}x{h} window")

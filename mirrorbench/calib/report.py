@@ -428,10 +428,21 @@ def write_readme(out) -> Path:
     from mirrorbench.calib.sequence import PAPER_ORDER, SequenceConfig
     from mirrorbench.calib.simulate import MirrorSessionConfig
 
+    from mirrorbench.errors import InputError
+
     out = Path(out)
-    info = json.loads((out / "run.json").read_text())
+    try:
+        info = json.loads((out / "run.json").read_text())
+    except (OSError, ValueError) as e:
+        raise InputError(f"{out / 'run.json'}: cannot read the study's run.json ({e})") from None
+    missing = [k for k in ("config", "elapsed_s", "handeye_frames") if k not in info]
+    if missing:
+        raise InputError(f"{out / 'run.json'}: a calibration study's run.json needs {', '.join(missing)}")
     exp = build(CalibrationExperiment, info["config"], str(out / "run.json"))
-    t = _read_tables(out)
+    try:
+        t = _read_tables(out)
+    except (OSError, ValueError, KeyError) as e:
+        raise InputError(f"{out}: cannot read the study's CSV tables ({e}); rerun the study") from None
     he = {"noise": t["handeye_noise"], "drift": t["handeye_drift"], "motions": t["handeye_motions"]}
     mi = {"views": t["mirror_views"], "renders": t["propagation_renders"]}
     pr = t["propagation"]

@@ -35,8 +35,11 @@ def _outcomes(info, frames):
 def _limit_text(r, pre="") -> str:
     m = r[f"{pre}method"]
     if m == "logistic":
-        return (f"{r[f'{pre}max_distance_m']:.2f} m [{r[f'{pre}max_distance_ci_lo_m']:.2f}, "
-                f"{r[f'{pre}max_distance_ci_hi_m']:.2f}]")
+        lo, hi = r[f"{pre}max_distance_ci_lo_m"], r[f"{pre}max_distance_ci_hi_m"]
+        out = f"{r[f'{pre}max_distance_m']:.2f} m [{lo:.2f}, {hi:.2f}]"
+        if lo < r["sweep_min_m"] or hi > r["sweep_max_m"]:
+            out += " (**the interval leaves the sweep**: extend it)"
+        return out
     if m == "separated":
         return (f"between {r[f'{pre}max_distance_ci_lo_m']:.2f} and {r[f'{pre}max_distance_ci_hi_m']:.2f} m "
                 "(no frame in between)")
