@@ -212,9 +212,11 @@ def _readme(info, pts, eff, rate, views, grid, nominal, nom, cov, dist_cm, frame
         L.append("- No searched combination of pitch, mirror tilt and height (with a working top view) sees the "
                  f"marker at all {n_paper} distances.")
     if len(degenerate):
-        L.append(f"- {len(degenerate)} searched combinations see all {n_paper} distances only because the camera "
-                 "pitches at least as steeply as the mirror is tilted, so the mirror shows no floor at all (no top "
-                 "view): not the paper's system, excluded above.")
+        steep = bool((degenerate["pitch_deg"] >= degenerate["tilt_deg"]).all())
+        L.append(f"- {len(degenerate)} searched combinations see all {n_paper} distances only with the forward view: "
+                 "the mirror shows no floor at all there (no top view)"
+                 + (" -- in every one of them the camera pitches at least as steeply as the mirror is tilted"
+                    if steep else "") + ": not the paper's system, excluded above.")
     L.append("")
     L.append("![geometry search](geometry_search.png)")
     L.append("")
