@@ -151,9 +151,10 @@ def paired_run(tmp_path_factory):
 
     def noise_budget(scene, spp, seeds=(1, 2), reference_spp=None):
         """Stand-in for mirrorbench.sensor.noise_budget.noise_budget (one row per region)."""
-        budget_calls.append((scene.rig.distance_m, spp, seeds))
-        return pd.DataFrame({"region": ["lit floor", "marker white"], "render_noise_rel": [0.02, 0.01],
-                             "shot_noise_rel": [0.013, 0.006]})
+        budget_calls.append((scene.rig.distance_m, spp, seeds, reference_spp))
+        return pd.DataFrame({"region": ["lit_floor", "marker_white"], "render_noise_rel": [0.02, 0.01],
+                             "sensor_shot_noise_rel": [0.013, 0.006], "mean_diff_rel": [0.001, -0.004],
+                             "mean_diff_sigma": [0.5, -1.5]})
 
     import sys
     import types
@@ -167,7 +168,7 @@ def paired_run(tmp_path_factory):
     finally:
         mp.undo()
     assert rc == 0
-    assert budget_calls == [(2.6, 16, (1, 2)), (2.8, 16, (1, 2))]   # once per default point, default spp
+    assert budget_calls == [(2.6, 16, (1, 2), 1024), (2.8, 16, (1, 2), 1024)]   # once per point, default spp
     return d / "out", made
 
 
@@ -205,4 +206,7 @@ def test_paired_report_counts_match_a_recount_of_the_frames(paired_run):
                                                                              or pooled["err_p_wilcoxon"] < 0.05)
     # the noise budget measured by `run` (stand-in) is shown per point and region
     nb = pd.read_csv(out / "noise_budget.csv")
-    assert list(nb["rig.distance_m"]) == [2.6, 2.6, 2.8, 2.8] and "| 2.6000 | lit floor | 0.0200 | 0.0130 |" in text
+    assert list(nb["rig.distance_m"]) == [2.6, 2.6, 2.8, 2.8] and "| 2.6000 | lit_floor | 0.0200 | 0.0130 |" in text
+    assert ("At rig.distance_m = 2.6: on the lit floor the render noise is 2.00 % per pixel vs the sensor's shot "
+            "noise 1.30 % (**above it**); the largest mean difference from the reference is -0.40 % (marker white, "
+            "-1.5 standard errors).") in text

@@ -197,8 +197,12 @@ def _spp_sweep(info, frames, pts, out):
     return L, tab
 
 
+#: The noise-budget region the default spp is chosen for (render noise below the sensor's shot noise).
+BUDGET_REGION = "lit_floor"
+
+
 def _noise_budget(out) -> list[str]:
-    """The noise budget the run measured (``noise_budget.parquet``, one row per image region)."""
+    """The noise budget the run measured (``noise_budget.parquet``, one row per point x region)."""
     import pandas as pd
 
     p = out / NOISE_BUDGET
@@ -209,10 +213,36 @@ def _noise_budget(out) -> list[str]:
     nb = pd.read_parquet(p)
     nb.to_csv(out / "noise_budget.csv", index=False, float_format="%.6g")
     cells = [[fmt(v, 4) if isinstance(v, (float, np.floating)) else v for v in r] for r in nb.itertuples(index=False)]
-    return ["## Noise budget", "",
-            "Render noise per image region (two seeds, linear light) next to the sensor model's noise at the same "
-            "pixels (`mirrorbench.sensor.noise_budget`), measured by the run at the points named in the table.", "",
-            md_table(list(nb.columns), cells), ""]
+    L = ["## Noise budget", "",
+         "Render noise per image region (the seed-to-seed noise of one render at the run's spp, two seeds, linear "
+         "light) next to the sensor model's noise at the same pixels (`mirrorbench.sensor.noise_budget`), measured "
+         "by the run at each point; `mean_diff_rel`: each region's mean against the reference spp (rendered through "
+         "the region's window).", ""]
+    keys = [c for c in nb.columns if c.count(".")]
+    if {"region", "render_noise_rel", "sensor_shot_noise_rel"} <= set(nb.columns):
+        for kv, g in (nb.groupby(keys, sort=True) if keys else [((), nb)]):
+            kv = kv if isinstance(kv, tuple) else (kv,)
+            where = ", ".join(f"{c} = {v:g}" for c, v in zip(keys, kv)) or "the scene's pose"
+            r = g[g["region"] == BUDGET_REGION]
+            parts = []
+            if len(r):
+                r = r.iloc[0]
+                below = r["render_noise_rel"] < r["sensor_shot_noise_rel"]
+                parts.append(f"on the {BUDGET_REGION.replace('_', ' ')} the render noise is "
+                             f"{r['render_noise_rel'] * 100:.2f} % per pixel vs the sensor's shot noise "
+                             f"{r['sensor_shot_noise_rel'] * 100:.2f} % ("
+                             + ("below it" if below else "**above it**") + ")")
+            if "mean_diff_rel" in g.columns and g["mean_diff_rel"].notna().any():
+                w = g.loc[g["mean_diff_rel"].abs().idxmax()]
+                parts.append(f"the largest mean difference from the reference is {w['mean_diff_rel'] * 100:+.2f} % "
+                             f"({w['region'].replace('_', ' ')}"
+                             + (f", {w['mean_diff_sigma']:+.1f} standard errors" if "mean_diff_sigma" in g.columns
+                                and np.isfinite(w["mean_diff_sigma"]) else "") + ")")
+            if parts:
+                L.append(f"- At {where}: " + "; ".join(parts) + ".")
+        L.append("")
+    L += [md_table(list(nb.columns), cells), ""]
+    return L
 
 
 def measure_noise_budget(exp, out, quick: bool = False, clean: bool = False, seeds=(1, 2)) -> bool:
@@ -244,7 +274,8 @@ def measure_noise_budget(exp, out, quick: bool = False, clean: bool = False, see
         sc = point_scene(base, pt, exp.source, exp.variants)
         if clean:
             sc = sc.with_overrides(dict(CLEAN_OVERRIDES))
-        t = noise_budget(sc, int(pt.get("render.spp", spp)), seeds=tuple(seeds))
+        t = noise_budget(sc, int(pt.get("render.spp", spp)), seeds=tuple(seeds),
+                         reference_spp=exp.reference_spp(quick) or None)
         tables.append(t.assign(**{k: v for k, v in pt.items()}))
     if not tables:
         return False
