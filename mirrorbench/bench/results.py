@@ -55,3 +55,14 @@ def scene_from_info(info):
         return load_scene(sf)
 
 
+
+
+def camera_of(info):
+    """(CameraModel, recorded): the base scene's camera as the run resolved it (``camera_model`` in
+    run.json), else -- for runs that did not record it -- the current code's preset for the
+    recorded scene (``recorded`` False: say so where a preset value is printed)."""
+    from mirrorbench.optics.camera import CameraModel
+
+    if info.get("camera_model"):
+        return CameraModel.from_dict(info["camera_model"]), True
+    return scene_from_info(info).camera_model(), False

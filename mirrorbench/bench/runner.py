@@ -362,6 +362,9 @@ def run_experiment(exp: Experiment, out_dir, quick: bool = False, cache_dir=None
         "variant_scenes": {p["variant"]: s.to_dict() for p, s in zip(points, scenes) if "variant" in p},
         "dataset_code_hash": dataset_code_hash()[:8], "reuse_stale": reuse_stale,
         "scene": base.to_dict(), "scene_file": str(exp.scene_path()),
+        # the camera the base scene resolved to (preset values included): reports read this, not
+        # the preset of whatever code rebuilds them
+        "camera_model": base.camera_model().to_dict(),
         "timing_s": {"render": t_render, "evaluate": t_eval},
         "machine": {"platform": platform.platform(), "processor": platform.processor(),
                     "cpu_count": os.cpu_count(), "python": platform.python_version()},

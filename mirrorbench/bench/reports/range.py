@@ -16,7 +16,7 @@ import numpy as np
 from mirrorbench.bench import paper, plots
 from mirrorbench.bench.analysis import frame_outcomes, range_limits
 from mirrorbench.bench.markdown import METHOD_ROWS, fmt, md_table, pvalue, rerun_line, setup_lines
-from mirrorbench.bench.results import scene_from_info
+from mirrorbench.bench.results import camera_of, scene_from_info
 from mirrorbench.errors import InputError
 
 X = "rig.distance_m"
@@ -141,7 +141,7 @@ def _paper_lines(info, rng, thr) -> list[str]:
         overlap = not (r1["max_distance_ci_lo_m"] > r0["max_distance_ci_hi_m"]
                        or r1["max_distance_ci_hi_m"] < r0["max_distance_ci_lo_m"])
         scene = scene_from_info(info)
-        cam = scene.camera_model()
+        cam, recorded = camera_of(info)
         width = cam.width
         p_min = CRAParams().perimeter_min_px * width / 960.0
         sq = p_min / 4.0
@@ -155,7 +155,8 @@ def _paper_lines(info, rng, thr) -> list[str]:
                  + f"CRA's perimeter floor is {CRAParams().perimeter_min_px:g} px at 960 px width"
                  + ("" if width == 960 else f" ({p_min:g} px at this {width:g} px frame)")
                  + f", a {sq:g} px square: a {side * 100:g} cm marker face-on shrinks to that at "
-                 f"fx x side / {sq:g} px = {cam.fx:.0f} px x {side:g} m / {sq:g} px = {d_floor:.2f} m, and a contour "
+                 f"fx x side / {sq:g} px = {cam.fx:.0f} px{'' if recorded else ' (current preset)'} x {side:g} m / "
+                 f"{sq:g} px = {d_floor:.2f} m, and a contour "
                  f"that includes the white quiet zone ({(sheet - 1) * 100:.0f} % larger) at {d_floor * sheet:.2f} m"
                  + (" -- beyond that CRA cannot take over, whatever OpenCV does." if overlap else "."))
     L.append("")

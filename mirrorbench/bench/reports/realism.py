@@ -33,6 +33,7 @@ from mirrorbench.bench import paper, plots
 from mirrorbench.bench.analysis import DROP_THRESHOLD, X_COL, drop_off, paired_detectors, realism_tables
 from mirrorbench.bench.markdown import METHOD_ROWS, fmt, md_table, pvalue, rate_ci, rerun_line, settings_text, setup_lines
 from mirrorbench.bench.paper import PAPER_DISTANCES_CM, PAPER_TABLE1
+from mirrorbench.bench.results import camera_of
 from mirrorbench.markers.nested import CELLS
 
 
@@ -135,7 +136,7 @@ def _settings_lines(info, variants) -> list[str]:
     """The effects' settings, read from the variants' scenes in run.json, each with its documented
     meaning and source (the config fields' docs: ``mirrorbench/sensor/config.py``,
     ``mirrorbench/config/scene.py``)."""
-    from mirrorbench.config.scene import LightingConfig, scene_from_dict
+    from mirrorbench.config.scene import LightingConfig
     from mirrorbench.sensor.config import BlurConfig, SensorConfig, VideoConfig
 
     vs = info.get("variant_scenes") or {}
@@ -144,12 +145,15 @@ def _settings_lines(info, variants) -> list[str]:
          "`mirrorbench/sensor/config.py`, `mirrorbench/config/scene.py` and `mirrorbench/optics/camera.py`):", ""]
     lens = pick(lambda s: (s["camera"].get("aperture_radius_m") or 0) > 0)
     if lens:
-        cam = scene_from_dict(vs[lens], "<run.json>").camera_model()
+        base, recorded = camera_of(info)
+        c = vs[lens]["camera"]
+        ap = c.get("aperture_radius_m") or base.aperture_radius_m
+        focus = c.get("focus_distance_m") or base.focus_distance_m
         n = vs[lens]["sensor"].get("f_number")
-        L.append(f"- Thin lens (`{lens}`): aperture radius {cam.aperture_radius_m * 1000:.2f} mm, focus "
-                 f"{cam.focus_distance_m:.2f} m"
+        L.append(f"- Thin lens (`{lens}`): aperture radius {ap * 1000:.2f} mm, focus {focus:.2f} m"
+                 + ("" if recorded or c.get("focus_distance_m") else " (the current code's preset)")
                  + (f"; with the sensor's f/{n:g} that is a focal length of 2 x radius x N = "
-                    f"{2 * cam.aperture_radius_m * n * 1000:.2f} mm" if n else "") + "; baseline: pinhole.")
+                    f"{2 * ap * n * 1000:.2f} mm" if n else "") + "; baseline: pinhole.")
     sen = pick(lambda s: s["sensor"]["enabled"])
     if sen:
         L.append(f"- Sensor (`{sen}`): " + settings_text(vs[sen]["sensor"], SensorConfig, (
@@ -419,11 +423,9 @@ def _comparison(long, wide, fp, gain, variants, paper_d, paper_fps, info, oc, fr
     vsc = info.get("variant_scenes") or {}
     mot = next((v for v in variants if v in vsc and vsc[v]["sensor"]["blur"]["enabled"]), None)
     if mot:
-        from mirrorbench.config.scene import scene_from_dict
-
         s = vsc[mot]
         b = s["sensor"]["blur"]
-        fy = scene_from_dict(s, "<run.json>").camera_model().fy
+        fy = camera_of(info)[0].fy
         sweep = 2 * math.radians(b["vibration_deg"]) * fy
         far = dists[-3:]
         cells = []

@@ -14,7 +14,7 @@ from mirrorbench.bench.markdown import (METHOD_ROWS, effects, effects_phrase, fm
                                        setup_lines, wilson_text)
 from mirrorbench.bench import paper
 from mirrorbench.bench.paper import PAPER_DISTANCES_CM, PAPER_TABLE1
-from mirrorbench.bench.results import scene_from_info
+from mirrorbench.bench.results import camera_of, scene_from_info
 from mirrorbench.errors import InputError
 
 
@@ -92,11 +92,12 @@ def write(info, frames, poses, dets, pts, out):
 EFFECT_NAMES = {"sensor": "sensor noise and exposure", "video": "H.264 compression", "motion": "motion blur"}
 
 
-def _lens_phrase(scene) -> str:
-    cam = scene.camera_model()
+def _lens_phrase(info) -> str:
+    cam, recorded = camera_of(info)
+    note = "" if recorded else " (the current code's preset: this run recorded no camera model)"
     if cam.aperture_radius_m > 0:
         return (f"thin lens with aperture radius {cam.aperture_radius_m * 1000:.2f} mm focused at "
-                f"{cam.focus_distance_m:.2f} m")
+                f"{cam.focus_distance_m:.2f} m{note}")
     return "pinhole (no defocus)"
 
 
@@ -118,7 +119,7 @@ def _readme(info, pts, eff, rate, views, grid, nominal, nom, cov, dist_cm, frame
           f"{PAPER_DISTANCES_CM[-1]} cm every {paper.TABLE1_STEP_CM:g} cm, reporting the *average frame rate of "
           f"successful recognition* over {paper.TABLE1_WINDOW_S:g} s for OpenCV ArUco alone and OpenCV fused with "
           "the contour recognition algorithm (CRA). We render that rig with Mitsuba (the Tello intrinsics and "
-          f"distortion, {_lens_phrase(scene)}, the {scene.mirror.tilt_deg:g} deg mirror as real geometry) and "
+          f"distortion, {_lens_phrase(info)}, the {scene.mirror.tilt_deg:g} deg mirror as real geometry) and "
           "score each frame against exact ground truth.", ""]
     L += setup_lines(info, pts) + [""]
     L += ["A frame is a *success* when at least one marker (outer or inner) is detected with all four corners "
@@ -293,7 +294,7 @@ def _readme(info, pts, eff, rate, views, grid, nominal, nom, cov, dist_cm, frame
             ours = ", ".join(f"{d} cm: OpenCV {rate_ci(b.loc[d, 'detection_rate'], b.loc[d, 'rate_ci_lo'], b.loc[d, 'rate_ci_hi'])}, "
                              f"+CRA {rate_ci(a.loc[d, 'detection_rate'], a.loc[d, 'rate_ci_lo'], a.loc[d, 'rate_ci_hi'])}"
                              for d in far)
-            lens = scene.camera_model().aperture_radius_m > 0
+            lens = camera_of(info)[0].aperture_radius_m > 0
             seen = ["the grazing angle"] + (["thin-lens defocus"] if lens else [])
             text = (f"- **Far end.** The paper's rate falls below half its best from "
                     + ", ".join(f"{p_drop[k]:.0f} cm ({k})" for k in PAPER_TABLE1)
