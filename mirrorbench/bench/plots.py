@@ -233,11 +233,13 @@ def paired_rates(table, x_col: str, x_label: str, path: Path, label_a: str, labe
     the median corner-RMSE difference (a - b) with its bootstrap interval."""
     plt = _plt()
     fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(11.0, 4.2))
+    xs = table[x_col].to_numpy(float)
+    span = float(np.ptp(xs)) if len(xs) and np.ptp(xs) > 0 else 1.0
     for k, (det, g) in enumerate(table.groupby("detector", sort=False)):
         g = g.sort_values(x_col)
-        x = g[x_col].to_numpy(float) + (k - 0.5) * 0.015
+        x = g[x_col].to_numpy(float) + (k - 0.5) * 0.03 * span
         c = COLOURS.get(det)
-        for dx, pre, mk, lab in ((-0.006, "rate_a", "o", label_a), (0.006, "rate_b", "s", label_b)):
+        for dx, pre, mk, lab in ((-0.008 * span, "rate_a", "o", label_a), (0.008 * span, "rate_b", "s", label_b)):
             ax0.errorbar(x + dx, g[pre], yerr=[g[pre] - g[f"{pre}_lo"], g[f"{pre}_hi"] - g[pre]], fmt=mk,
                          color=c, mfc="none" if pre == "rate_b" else c, capsize=3, ms=5,
                          label=f"{LABELS.get(det, det)}, {lab}")
