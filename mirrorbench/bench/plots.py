@@ -129,3 +129,135 @@ def geometry_search(grid, distances_cm, path: Path, nominal: dict):
                  f"(camera {nominal['height_m']*100:g} cm above the floor)", fontsize=9)
     fig.colorbar(im, ax=ax, label="fraction of distances seen")
     return _save(fig, path)
+
+
+def detection_plots(pts, info, out, x_col, x_label, x_scale, reference_eff=None, reference_rate=None):
+    """``detection_rate.png`` and ``effective_rate.png`` in ``out`` (optionally with reference
+    series, e.g. the paper's); returns the paths."""
+    files = []
+    loc = "lower left" if reference_eff or reference_rate else "best"
+    files.append(rate_vs(pts, x_col, x_label, out / "detection_rate.png", x_scale=x_scale,
+                         reference=reference_rate, ylim=(-0.03, 1.03), legend_loc=loc,
+                         title="Detection rate (frames with a correct detection / visible frames), 95 % Wilson CI"))
+    files.append(rate_vs(pts, x_col, x_label, out / "effective_rate.png", y="effective_rate_fps",
+                         y_label="effective recognition rate (successful detections / s)",
+                         x_scale=x_scale, reference=reference_eff, ci=False, legend_loc=loc,
+                         title="Effective recognition rate (this machine)"))
+    return files
+
+
+VARIANT_COLOURS = ("k", "tab:purple", "tab:red", "tab:orange", "tab:brown", "tab:gray", "tab:olive",
+                   "tab:green", "tab:cyan", "tab:blue", "tab:pink")
+
+
+def realism_rates(long, path: Path, variants, detectors):
+    """Detection rate vs distance, one panel per detector, one line per variant."""
+    from mirrorbench.bench.markdown import METHOD_ROWS
+
+    plt = _plt()
+    fig, axes = plt.subplots(1, len(detectors), figsize=(6.0 * len(detectors), 5.0), sharey=True, squeeze=False)
+    for ax, det in zip(axes[0], detectors):
+        for k, v in enumerate(variants):
+            g = long[(long["variant"] == v) & (long["detector"] == det)].sort_values("distance_cm")
+            style = "o-" if v in ("clean", "all") else ".--"
+            ax.plot(g["distance_cm"], g["detection_rate"], style, color=VARIANT_COLOURS[k % len(VARIANT_COLOURS)],
+                    lw=2.2 if v in ("clean", "all") else 1.2, label=v)
+        ax.set_title(METHOD_ROWS.get(det, det))
+        ax.set_xlabel("horizontal distance (cm)")
+        ax.set_ylim(-0.03, 1.03)
+        ax.grid(alpha=0.3)
+    axes[0][0].set_ylabel("detection rate (strict corners)")
+    handles, labels = axes[0][0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", fontsize=8, ncol=min(6, len(labels)), frameon=False)
+    fig.tight_layout(rect=(0, 0.1, 1, 1))
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def realism_gain(gain, path: Path):
+    """CRA's gain in mean detection rate per variant (bar chart)."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(7.5, 3.6))
+    ax.bar(gain["variant"], gain["cra_gain"], color="tab:blue")
+    ax.axhline(0, color="k", lw=0.8)
+    ax.set_ylabel("CRA gain in mean detection rate")
+    ax.set_title("OpenCV + CRA minus OpenCV, mean over the visible distances")
+    ax.tick_params(axis="x", rotation=30)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def range_rate(points, fits, x_col: str, x_label: str, path: Path, level: float, title: str = ""):
+    """Detection rate vs distance per detector (95 % Wilson band), the fitted logistic curve
+    (dashed) and the limit with its 95 % interval (a bar at ``level``); ``fits``: rows of
+    ``range.csv`` for these points (``detector``, ``max_distance_m``, ``slope_per_m``, CI)."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(7.5, 4.2))
+    fit_by = {r["detector"]: r for r in fits.to_dict("records")}
+    for k, (det, g) in enumerate(points.groupby("detector", sort=False)):
+        g = g.sort_values(x_col)
+        x = g[x_col].to_numpy(float)
+        c = COLOURS.get(det)
+        ax.plot(x, g["detection_rate"], "o", ms=4, color=c, label=LABELS.get(det, det))
+        ax.fill_between(x, g["rate_ci_lo"], g["rate_ci_hi"], color=c, alpha=0.15, linewidth=0)
+        r = fit_by.get(det)
+        if r is None:
+            continue
+        if r["method"] == "logistic":
+            xs = np.linspace(x.min(), x.max(), 300)
+            d50 = r["max_distance_m"] - math.log(1 / level - 1) / r["slope_per_m"]
+            ax.plot(xs, 1 / (1 + np.exp(r["slope_per_m"] * (xs - d50))), "--", color=c, lw=1.2,
+                    label=f"{LABELS.get(det, det)}: logistic fit")
+        if r["method"] in ("logistic", "separated"):
+            y = level + (k - 0.5) * 0.04
+            ax.errorbar([r["max_distance_m"]], [y], xerr=[[r["max_distance_m"] - r["max_distance_ci_lo_m"]],
+                                                          [r["max_distance_ci_hi_m"] - r["max_distance_m"]]],
+                        fmt="D", color=c, capsize=4, ms=5,
+                        label=f"limit {r['max_distance_m']:.2f} m [{r['max_distance_ci_lo_m']:.2f}, "
+                              f"{r['max_distance_ci_hi_m']:.2f}]")
+    ax.axhline(level, color="k", lw=0.6, ls=":")
+    ax.set_xlabel(x_label)
+    ax.set_ylabel("detection rate (strict corners)")
+    ax.set_ylim(-0.03, 1.03)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="lower left")
+    if title:
+        ax.set_title(title, fontsize=9)
+    return _save(fig, path)
+
+
+def paired_rates(table, x_col: str, x_label: str, path: Path, label_a: str, label_b: str):
+    """Two panels from a paired comparison table (:func:`mirrorbench.bench.analysis.paired_summary`
+    rows per ``x_col`` x detector): detection rate under both conditions with Wilson intervals, and
+    the median corner-RMSE difference (a - b) with its bootstrap interval."""
+    plt = _plt()
+    fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(11.0, 4.2))
+    xs = table[x_col].to_numpy(float)
+    span = float(np.ptp(xs)) if len(xs) and np.ptp(xs) > 0 else 1.0
+    for k, (det, g) in enumerate(table.groupby("detector", sort=False)):
+        g = g.sort_values(x_col)
+        x = g[x_col].to_numpy(float) + (k - 0.5) * 0.03 * span
+        c = COLOURS.get(det)
+        for dx, pre, mk, lab in ((-0.008 * span, "rate_a", "o", label_a), (0.008 * span, "rate_b", "s", label_b)):
+            ax0.errorbar(x + dx, g[pre], yerr=[g[pre] - g[f"{pre}_lo"], g[f"{pre}_hi"] - g[pre]], fmt=mk,
+                         color=c, mfc="none" if pre == "rate_b" else c, capsize=3, ms=5,
+                         label=f"{LABELS.get(det, det)}, {lab}")
+        ok = g["err_n"] > 0
+        ax1.errorbar(x[ok], g.loc[ok, "err_median_diff"],
+                     yerr=[g.loc[ok, "err_median_diff"] - g.loc[ok, "err_diff_lo"],
+                           g.loc[ok, "err_diff_hi"] - g.loc[ok, "err_median_diff"]],
+                     fmt="o", color=c, capsize=3, label=LABELS.get(det, det))
+    ax0.set_xlabel(x_label)
+    ax0.set_ylabel("detection rate (95 % Wilson CI)")
+    ax0.set_ylim(-0.03, 1.03)
+    ax0.grid(alpha=0.3)
+    ax0.legend(fontsize=7, loc="lower left")
+    ax0.set_title("Detection, paired frames", fontsize=10)
+    ax1.axhline(0, color="k", lw=0.8)
+    ax1.set_xlabel(x_label)
+    ax1.set_ylabel(f"corner RMSE, {label_a} minus {label_b} (px)")
+    ax1.grid(alpha=0.3)
+    ax1.legend(fontsize=7)
+    ax1.set_title("Corner error: median paired difference (95 % bootstrap CI)", fontsize=10)
+    return _save(fig, path)
