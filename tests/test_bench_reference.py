@@ -121,6 +121,7 @@ spp = 0                 # the scene's render.spp
 detectors = ["opencv"]
 solvers = ["ippe_square"]
 [scene_overrides]
+render.spp = 16          # what spp = 0 must pick up
 camera.scale = 0.5
 camera.aperture_radius_m = 0.0
 motion.jitter_position_m = 0.001
