@@ -10,8 +10,10 @@ Layout of ``DIR`` (the writer owns it; the renderer only returns arrays)::
                              plus ``frame``, ``image``, ``exr``; arrays flattened row-major
                              into list columns, shapes in ``manifest["columns"]``)
 
-Every file is written to a temporary name in the same directory and moved into place with
-``os.replace``, so a killed run never leaves a half frame. A frame is complete when its shard
+Every file is written to a temporary name in the same directory (``NAME.tmp-<random 128-bit
+hex>``: unique across processes and machines sharing the folder) and moved into place with
+``os.replace``, so a killed run never leaves a half frame, and two writers of the same frame
+(a retried task and the worker it replaced) never share a temporary. A frame is complete when its shard
 exists, records this config's hash and the sha256 of its image (and EXR), and the image on disk
 still has that hash; a rerun skips complete frames (resume). A different config in the same DIR
 is refused unless ``overwrite``. The config hash covers the scene (without ``render.frames``:
@@ -19,8 +21,14 @@ more frames extend a dataset), spp, seed, EXR, the variant and the postprocess; 
 are checked against the shard too.
 
 Per-frame sampler seeds and pose jitter come from ``(seed, frame)``, so a frame's content does
-not depend on which frames were rendered before it. The sRGB/PNG encoding, the ground truth
-and the writes of frame f run in a worker thread while frame f + 1 renders.
+not depend on which frames were rendered before it, nor where. The sRGB/PNG encoding, the ground
+truth and the writes of frame f run in a worker thread while frame f + 1 renders.
+
+The steps are functions so that the in-process path (:func:`render_dataset`) and the
+distributed one (:mod:`mirrorbench.dataset.distributed`) share them: :func:`plan_dataset`
+(validate, poses, config hash), :func:`prepare_output` + :func:`begin_dataset` (the directory
+and the ``incomplete`` manifest), :func:`render_frames` / :func:`write_frame` (the per-frame
+work), :func:`finish_dataset` (``ground_truth.parquet`` and the ``complete`` manifest).
 """
 
 from __future__ import annotations
@@ -29,7 +37,10 @@ import hashlib
 import json
 import os
 import shutil
+import time
+import uuid
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field, replace
 from importlib import metadata
 from pathlib import Path
 
@@ -59,10 +70,17 @@ def sha256_file(path) -> str:
     return h.hexdigest()
 
 
+def temporary_name(path) -> Path:
+    """A collision-free temporary next to ``path``: ``NAME.tmp-<uuid4 hex>`` (not the pid, which
+    repeats across machines)."""
+    path = Path(path)
+    return path.with_name(f"{path.name}{_TMP}{uuid.uuid4().hex}")
+
+
 def atomic_write_bytes(path, data: bytes) -> None:
     """Write ``data`` to ``path`` via a temporary file in the same directory + ``os.replace``."""
     path = Path(path)
-    tmp = path.with_name(f"{path.name}{_TMP}{os.getpid()}")
+    tmp = temporary_name(path)
     try:
         with open(tmp, "wb") as fh:
             fh.write(data)
@@ -141,7 +159,7 @@ def encode_exr(rgb: np.ndarray, path) -> bytes:
     choose_variant()
     import mitsuba as mi
 
-    tmp = Path(path).with_name(Path(path).name + f"{_TMP}exr{os.getpid()}.exr")
+    tmp = Path(f"{temporary_name(path)}.exr")  # Mitsuba picks the format by the extension
     try:
         mi.Bitmap(np.ascontiguousarray(rgb, dtype=np.float32), mi.Bitmap.PixelFormat.RGB).write(str(tmp))
         return tmp.read_bytes()
@@ -203,7 +221,7 @@ def config_record(scene, spp: int, seed: int, exr: bool, postprocess, variant: s
     cfg = scene.to_dict()
     cfg["render"] = dict(cfg["render"], spp=int(spp), seed=int(seed), exr=bool(exr))
     cfg["render"].pop("frames", None)
-    pp = None if postprocess is None else getattr(postprocess, "__qualname__", type(postprocess).__qualname__)
+    pp = _postprocess_name(postprocess)
     return {"scene": cfg, "variant": variant, "postprocess": pp, "frame_poses": "given" if poses_given else "rig",
             "format_version": FORMAT_VERSION}
 
@@ -241,7 +259,7 @@ def prepare_output(out_dir, cfg_hash: str, overwrite: bool = False) -> tuple[Pat
         for m in reversed(missing):
             m.mkdir()
             created.append(m)
-        probe = out / f"{_TMP}probe{os.getpid()}"
+        probe = temporary_name(out / "probe")
         probe.write_bytes(b"")
         probe.unlink()
     except OSError as e:
@@ -266,8 +284,7 @@ def prepare_output(out_dir, cfg_hash: str, overwrite: bool = False) -> tuple[Pat
         if not d.exists():
             d.mkdir()
             created.append(d)
-        for stale in d.glob(f"*{_TMP}*"):  # temporaries of a killed run
-            stale.unlink(missing_ok=True)
+    remove_stale_temporaries(out)  # of a killed run
     return out, created
 
 
@@ -353,9 +370,246 @@ def _manifest(scene, camera, cfg: dict, cfg_hash: str, frames: int, spp: int, se
     }
 
 
+# --------------------------------------------------------------------------- the plan
+@dataclass
+class DatasetPlan:
+    """What a dataset's frames depend on, decided and validated before anything renders.
+
+    ``poses``: ``{frame: (T_world_body, T_world_marker)}`` (4x4, body FRD -> world, marker ->
+    world) for every frame, or for one batch's frames (:meth:`batch`, what a worker receives).
+    ``cfg`` (the config record, ``None`` in a batch) and ``cfg_hash`` are those of
+    :func:`config_record`; ``variant_info`` goes into the manifest.
+    """
+
+    scene: object
+    out: Path
+    frames: int
+    spp: int
+    seed: int
+    exr: bool
+    poses: dict
+    cfg: dict | None
+    cfg_hash: str
+    variant_info: dict = field(default_factory=dict)
+
+    def pose(self, f: int):
+        return self.poses[f]
+
+    def batch(self, frames) -> "DatasetPlan":
+        """A copy holding only ``frames``' poses and no config record (small to send)."""
+        return replace(self, poses={int(f): self.poses[int(f)] for f in frames}, cfg=None)
+
+
+def _postprocess_name(postprocess):
+    if postprocess is None or isinstance(postprocess, str):
+        return postprocess
+    return getattr(postprocess, "__qualname__", type(postprocess).__qualname__)
+
+
+def plan_dataset(scene, out_dir, frames=None, spp=None, seed=None, frame_poses=None, postprocess=None, *,
+                 exr=None, variant_info=None) -> DatasetPlan:
+    """Validate the arguments of :func:`render_dataset` and fix the per-frame poses and the config
+    hash (nothing is written). ``postprocess`` may be given by name (its ``__qualname__``), as the
+    distributed path does; ``variant_info`` defaults to this process's Mitsuba variant."""
+    src = scene.source
+    spp = scene.render.spp if spp is None else spp
+    seed = scene.render.seed if seed is None else seed
+    exr = scene.render.exr if exr is None else bool(exr)
+    if frame_poses is not None:
+        frame_poses = [(np.asarray(a, float), np.asarray(b, float)) for a, b in frame_poses]
+        if any(a.shape != (4, 4) or b.shape != (4, 4) for a, b in frame_poses):
+            raise MirrorbenchError("frame_poses: each item must be (T_world_body 4x4, T_world_marker 4x4)")
+        frames = len(frame_poses) if frames is None else frames
+    frames = scene.render.frames if frames is None else frames
+    for name, v, lo in (("render.frames", frames, 1), ("render.spp", spp, 1), ("render.seed", seed, 0)):
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo or v > 2**31 - 1:
+            raise ConfigError(src, name, v, f"an integer in [{lo}, {2**31 - 1}]")
+    if frame_poses is not None and frames > len(frame_poses):
+        raise ConfigError(src, "render.frames", frames, f"at most len(frame_poses) = {len(frame_poses)}")
+    poses = frame_poses[:frames] if frame_poses is not None else default_frame_poses(scene, frames, seed)
+    if variant_info is None:
+        from mirrorbench.render.variant import variant_info as _variant_info
+
+        variant_info = _variant_info()
+    vinfo = dict(variant_info)
+    cfg = config_record(scene, spp, seed, exr, _postprocess_name(postprocess), vinfo.get("variant"),
+                        frame_poses is not None)
+    return DatasetPlan(scene=scene, out=Path(out_dir), frames=int(frames), spp=int(spp), seed=int(seed),
+                       exr=bool(exr), poses=dict(enumerate(poses)), cfg=cfg, cfg_hash=config_hash(cfg),
+                       variant_info=vinfo)
+
+
+def begin_dataset(plan: DatasetPlan, camera) -> None:
+    """Write the ``incomplete`` manifest (after :func:`prepare_output`)."""
+    atomic_write_json(plan.out / MANIFEST, _plan_manifest(plan, camera, "incomplete"))
+
+
+def _plan_manifest(plan: DatasetPlan, camera, status: str, hashes=None, failed=None) -> dict:
+    man = _manifest(plan.scene, camera, plan.cfg, plan.cfg_hash, plan.frames, plan.spp, plan.seed, plan.exr,
+                    plan.variant_info, status, hashes)
+    if failed:
+        man["failed_frames"] = [{"frame": int(f), "error": str(failed[f])} for f in sorted(failed)]
+    return man
+
+
+def frame_done(plan: DatasetPlan, f: int) -> dict | None:
+    """Frame ``f``'s shard if it is complete on disk (config, poses and image hashes match)."""
+    T_wb, T_wm = plan.pose(f)
+    return _frame_done(plan.out, f, plan.cfg_hash, T_wb, T_wm, plan.exr)
+
+
+def error_text(e: BaseException, limit: int = 500) -> str:
+    """One line naming an exception (what a failed frame records)."""
+    msg = " ".join(str(e).split())
+    text = f"{type(e).__name__}: {msg}" if msg else type(e).__name__
+    return text if len(text) <= limit else text[:limit - 3] + "..."
+
+
+#: Per-frame cost buckets :func:`render_frames` accumulates (seconds), and the frame counts.
+TIMING_KEYS = ("render_s", "sensor_s", "encode_s", "gt_s", "write_s", "rendered", "resumed")
+
+
+def render_frames(plan: DatasetPlan, renderer, frames, *, postprocess=None, skip_done: bool = True,
+                  on_error: str = "raise", on_frame=None, timings: dict | None = None):
+    """Render, encode and write ``frames`` of ``plan`` in order: the per-frame work of every path.
+
+    Both the in-process writer and a distributed worker call this. A frame complete on disk is
+    skipped when ``skip_done`` (resume; a stateful ``postprocess`` needs the whole sequence, so
+    sequences pass False). Encoding, ground truth and writes of frame f run in one worker thread
+    while frame f + 1 renders (numpy, OpenCV and Dr.Jit release the GIL); at most one frame is
+    pending. ``postprocess(linear_rgb, f)`` runs in this thread, in frame order, before the next
+    render (it may carry state, e.g. auto exposure).
+
+    ``on_error``: ``"raise"`` (the first failing frame aborts) or ``"record"`` (an ``Exception``
+    in a frame is recorded as its error text and the other frames go on; KeyboardInterrupt and
+    other BaseExceptions always propagate). ``on_frame(f, ok, resumed)`` is called once per frame.
+    ``timings``: a dict to accumulate :data:`TIMING_KEYS` into.
+
+    Returns ``(shards, errors)``: ``{frame: shard}`` and ``{frame: error text}``.
+    """
+    if on_error not in ("raise", "record"):
+        raise ValueError(f"on_error must be 'raise' or 'record', got {on_error!r}")
+    camera = renderer.camera
+    tm = timings if timings is not None else {}
+    for k in TIMING_KEYS:
+        tm.setdefault(k, 0)
+    shards, errors = {}, {}
+
+    def failed(f, e):
+        if on_error == "raise":
+            raise e
+        errors[f] = error_text(e)
+        if on_frame is not None:
+            on_frame(f, False, False)
+
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="mirrorbench-writer") as pool:
+        pending = None
+
+        def collect():
+            nonlocal pending
+            (pf, fut), pending = pending, None
+            try:
+                shards[pf] = fut.result()
+            except Exception as e:
+                failed(pf, e)
+                return
+            if on_frame is not None:
+                on_frame(pf, True, False)
+
+        try:
+            for f in frames:
+                f = int(f)
+                if skip_done:
+                    done = frame_done(plan, f)
+                    if done is not None:
+                        shards[f] = done
+                        tm["resumed"] += 1
+                        if on_frame is not None:
+                            on_frame(f, True, True)
+                        continue
+                T_wb, T_wm = plan.pose(f)
+                try:
+                    t0 = time.perf_counter()
+                    rgb = renderer.render(T_wb, T_wm, spp=plan.spp, seed=_render_seed(plan.seed, f))
+                    t1 = time.perf_counter()
+                    img = None if postprocess is None else postprocess(rgb, f)
+                    tm["render_s"] += t1 - t0
+                    tm["sensor_s"] += time.perf_counter() - t1
+                except Exception as e:
+                    failed(f, e)
+                    continue
+                if pending is not None:
+                    collect()
+                pending = (f, pool.submit(write_frame, plan, f, rgb, img, camera, tm))
+        finally:  # finish the frame being written (even when interrupted): it is whole
+            if pending is not None:
+                collect()
+    return shards, errors
+
+
+def write_frame(plan: DatasetPlan, f: int, rgb: np.ndarray, img, camera, timings: dict | None = None) -> dict:
+    """Encode and write one rendered frame (image, EXR, then its shard last); returns the shard.
+
+    ``img``: the postprocessed uint8 image, or None for the sRGB encoding of ``rgb``."""
+    tm = timings if timings is not None else {}
+    out, T_wb, T_wm = plan.out, *plan.pose(f)
+    t0 = time.perf_counter()
+    img = linear_to_srgb8(rgb) if img is None else img
+    name = f"{IMAGES}/{f:06d}.png"
+    png = encode_png(img)
+    t1 = time.perf_counter()
+    atomic_write_bytes(out / name, png)
+    t2 = time.perf_counter()
+    enc, wr = t1 - t0, t2 - t1
+    shard = {"frame": f, "image": name, "image_sha256": sha256_bytes(png), "exr": None, "exr_sha256": None,
+             "config_hash": plan.cfg_hash, "T_world_body": T_wb.tolist(), "T_world_marker": T_wm.tolist()}
+    if plan.exr:
+        ename = f"{IMAGES}/{f:06d}.exr"
+        t0 = time.perf_counter()
+        data = encode_exr(rgb, out / ename)
+        t1 = time.perf_counter()
+        atomic_write_bytes(out / ename, data)
+        enc, wr = enc + t1 - t0, wr + time.perf_counter() - t1
+        shard.update(exr=ename, exr_sha256=sha256_bytes(data))
+    t0 = time.perf_counter()
+    shard["records"] = [_flatten(r) for r in frame_ground_truth(plan.scene, T_wb, T_wm, camera)]
+    t1 = time.perf_counter()
+    atomic_write_json(out / SHARDS / f"{f:06d}.json", shard)
+    wr += time.perf_counter() - t1
+    for k, v in (("encode_s", enc), ("gt_s", t1 - t0), ("write_s", wr), ("rendered", 1)):
+        tm[k] = tm.get(k, 0) + v
+    return shard
+
+
+def finish_dataset(plan: DatasetPlan, camera, shards: dict, errors: dict | None = None) -> bool:
+    """Close a dataset: with every frame's shard, write ``ground_truth.parquet`` and the
+    ``complete`` manifest (True); otherwise the ``incomplete`` manifest listing the failed frames
+    (``failed_frames``; a rerun retries them) and no table (False)."""
+    missing = {f: "no result (not rendered)" for f in range(plan.frames) if f not in shards}
+    failed = {**missing, **(errors or {})}
+    if failed:
+        atomic_write_json(plan.out / MANIFEST, _plan_manifest(plan, camera, "incomplete", failed=failed))
+        return False
+    ordered = [shards[f] for f in range(plan.frames)]
+    gt_sha = write_table(plan.out, ordered)
+    hashes = {"images": {s["image"]: s["image_sha256"] for s in ordered}, "ground_truth": gt_sha}
+    if plan.exr:
+        hashes["exr"] = {s["exr"]: s["exr_sha256"] for s in ordered}
+    atomic_write_json(plan.out / MANIFEST, _plan_manifest(plan, camera, "complete", hashes))
+    return True
+
+
+def remove_stale_temporaries(out) -> None:
+    """Delete temporaries a killed writer left in a dataset's image and shard folders."""
+    for sub in (IMAGES, SHARDS):
+        for stale in (Path(out) / sub).glob(f"*{_TMP}*"):
+            stale.unlink(missing_ok=True)
+
+
 # --------------------------------------------------------------------------- the writer
 def render_dataset(scene, out_dir, frames=None, spp=None, seed=None, frame_poses=None, progress=True,
-                   postprocess=None, *, exr=None, overwrite=False, renderer=None) -> Path:
+                   postprocess=None, *, exr=None, overwrite=False, renderer=None, workers=1,
+                   scheduler=None) -> Path:
     """Render ``frames`` frames of ``scene`` into ``out_dir`` with ground truth; resumes a rerun.
 
     Parameters
@@ -378,39 +632,35 @@ def render_dataset(scene, out_dir, frames=None, spp=None, seed=None, frame_poses
         Replace a dataset rendered with another config.
     renderer : object with the ``Renderer`` interface, optional
         Reuse an existing renderer (it must render ``scene``); default ``Renderer(scene)``.
+    workers : int
+        1 (default): render here, in this process. N > 1: on a local Dask cluster of N spawned
+        worker processes (:mod:`mirrorbench.dataset.distributed`; same files, byte for byte).
+    scheduler : str, optional
+        Address of a running Dask scheduler to render on its workers instead.
 
     Returns
     -------
     Path to the dataset directory.
     """
+    if isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 1:
+        raise MirrorbenchError(f"--workers must be an integer >= 1, got {workers!r}")
+    if workers > 1 or scheduler:
+        if renderer is not None:
+            raise MirrorbenchError("render_dataset: a renderer object cannot be sent to worker processes; "
+                                   "leave renderer=None with workers > 1 or a scheduler")
+        from mirrorbench.dataset.distributed import render_dataset_distributed
+
+        return render_dataset_distributed(scene, out_dir, frames=frames, spp=spp, seed=seed,
+                                          frame_poses=frame_poses, postprocess=postprocess, exr=exr,
+                                          overwrite=overwrite, progress=progress, workers=int(workers),
+                                          scheduler=scheduler)
     from tqdm.auto import tqdm
 
-    src = scene.source
-    spp = scene.render.spp if spp is None else spp
-    seed = scene.render.seed if seed is None else seed
-    exr = scene.render.exr if exr is None else bool(exr)
-    if frame_poses is not None:
-        frame_poses = [(np.asarray(a, float), np.asarray(b, float)) for a, b in frame_poses]
-        if any(a.shape != (4, 4) or b.shape != (4, 4) for a, b in frame_poses):
-            raise MirrorbenchError("frame_poses: each item must be (T_world_body 4x4, T_world_marker 4x4)")
-        frames = len(frame_poses) if frames is None else frames
-    frames = scene.render.frames if frames is None else frames
-    for name, v, lo in (("render.frames", frames, 1), ("render.spp", spp, 1), ("render.seed", seed, 0)):
-        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo or v > 2**31 - 1:
-            raise ConfigError(src, name, v, f"an integer in [{lo}, {2**31 - 1}]")
-    if frame_poses is not None and frames > len(frame_poses):
-        raise ConfigError(src, "render.frames", frames, f"at most len(frame_poses) = {len(frame_poses)}")
-    poses = frame_poses[:frames] if frame_poses is not None else default_frame_poses(scene, frames, seed)
-
-    if renderer is None:
-        from mirrorbench.render.variant import variant_info
-
-        vinfo = variant_info()
-    else:
+    vinfo = None
+    if renderer is not None:
         vinfo = dict(getattr(renderer, "variant_info", None) or {"variant": getattr(renderer, "variant", "unknown")})
-    cfg = config_record(scene, spp, seed, exr, postprocess, vinfo.get("variant"), frame_poses is not None)
-    cfg_hash = config_hash(cfg)
-    out, created = prepare_output(out_dir, cfg_hash, overwrite)
+    plan = plan_dataset(scene, out_dir, frames, spp, seed, frame_poses, postprocess, exr=exr, variant_info=vinfo)
+    out, created = prepare_output(plan.out, plan.cfg_hash, overwrite)
     own_renderer = renderer is None
     started = False
     try:
@@ -419,44 +669,23 @@ def render_dataset(scene, out_dir, frames=None, spp=None, seed=None, frame_poses
 
             renderer = Renderer(scene)
         camera = renderer.camera
-        man = lambda status, hashes=None: _manifest(scene, camera, cfg, cfg_hash, frames, spp, seed, exr,
-                                                   vinfo, status, hashes)
-        atomic_write_json(out / MANIFEST, man("incomplete"))
+        begin_dataset(plan, camera)
         started = True
-        shards, skipped = [None] * frames, 0
-        bar = tqdm(range(frames), desc=f"render {scene.name}", unit="frame", disable=not progress)
-        # Encoding + ground truth + writes of frame f run in one worker thread while frame f + 1
-        # renders (numpy, OpenCV and Dr.Jit release the GIL); at most one frame is pending.
-        with ThreadPoolExecutor(max_workers=1, thread_name_prefix="mirrorbench-writer") as pool:
-            pending = None
-            try:
-                for f in bar:
-                    T_wb, T_wm = poses[f]
-                    done = _frame_done(out, f, cfg_hash, T_wb, T_wm, exr)
-                    if done is not None:
-                        shards[f] = done
-                        skipped += 1
-                        bar.set_postfix(resumed=skipped)
-                        continue
-                    rgb = renderer.render(T_wb, T_wm, spp=spp, seed=_render_seed(seed, f))
-                    # a postprocess (sensor/ISP) may carry state into the next render (auto
-                    # exposure): run it here, in order, before the next frame renders
-                    img = None if postprocess is None else postprocess(rgb, f)
-                    if pending is not None:
-                        (pf, fut), pending = pending, None
-                        shards[pf] = fut.result()
-                    fut = pool.submit(_write_frame, out, f, rgb, img, scene, camera, T_wb, T_wm, exr, cfg_hash)
-                    pending = (f, fut)
-            finally:  # finish the frame being written (even when interrupted): it is whole
-                if pending is not None:
-                    (pf, fut), pending = pending, None
-                    shards[pf] = fut.result()
-        bar.close()
-        gt_sha = write_table(out, shards)
-        hashes = {"images": {s["image"]: s["image_sha256"] for s in shards}, "ground_truth": gt_sha}
-        if exr:
-            hashes["exr"] = {s["exr"]: s["exr_sha256"] for s in shards}
-        atomic_write_json(out / MANIFEST, man("complete", hashes))
+        bar = tqdm(total=plan.frames, desc=f"render {scene.name}", unit="frame", disable=not progress)
+        resumed = [0]
+
+        def on_frame(f, ok, was_resumed):
+            if was_resumed:
+                resumed[0] += 1
+                bar.set_postfix(resumed=resumed[0])
+            bar.update(1)
+
+        try:
+            shards, _ = render_frames(plan, renderer, range(plan.frames), postprocess=postprocess,
+                                      on_frame=on_frame)
+        finally:
+            bar.close()
+        finish_dataset(plan, camera, shards)
     except BaseException:
         if not started:  # nothing rendered yet: leave nothing behind
             _remove(created)
@@ -465,23 +694,3 @@ def render_dataset(scene, out_dir, frames=None, spp=None, seed=None, frame_poses
         if own_renderer and renderer is not None and hasattr(renderer, "close"):
             renderer.close()
     return out
-
-
-def _write_frame(out: Path, f: int, rgb: np.ndarray, img, scene, camera, T_wb, T_wm, exr, cfg_hash) -> dict:
-    """Encode and write one rendered frame (image, EXR, then its shard last); returns the shard.
-
-    ``img``: the postprocessed uint8 image, or None for the sRGB encoding of ``rgb``."""
-    img = linear_to_srgb8(rgb) if img is None else img
-    name = f"{IMAGES}/{f:06d}.png"
-    png = encode_png(img)
-    atomic_write_bytes(out / name, png)
-    shard = {"frame": f, "image": name, "image_sha256": sha256_bytes(png), "exr": None, "exr_sha256": None,
-             "config_hash": cfg_hash, "T_world_body": T_wb.tolist(), "T_world_marker": T_wm.tolist()}
-    if exr:
-        ename = f"{IMAGES}/{f:06d}.exr"
-        data = encode_exr(rgb, out / ename)
-        atomic_write_bytes(out / ename, data)
-        shard.update(exr=ename, exr_sha256=sha256_bytes(data))
-    shard["records"] = [_flatten(r) for r in frame_ground_truth(scene, T_wb, T_wm, camera)]
-    atomic_write_json(out / SHARDS / f"{f:06d}.json", shard)
-    return shard
