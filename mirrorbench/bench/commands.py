@@ -25,6 +25,9 @@ def register(subparsers) -> None:
     p.add_argument("--reuse-stale", action="store_true",
                    help="reuse cached datasets of the same config even if the rendering/ground-truth source "
                         "changed since (recorded in run.json)")
+    from mirrorbench.dataset.commands import add_cluster_flags
+
+    add_cluster_flags(p)
     p.set_defaults(func=_run)
 
     r = subparsers.add_parser("report", help="regenerate an experiment's report from its Parquet results",
@@ -43,7 +46,8 @@ def _run(args) -> int:
     out = Path(args.out) if args.out else Path("reports") / (exp.name + ("_clean" if args.clean else ""))
     t0 = time.perf_counter()
     run_experiment(exp, out, quick=args.quick, cache_dir=args.cache, progress=not args.no_progress,
-                   reuse_stale=args.reuse_stale, clean=args.clean)
+                   reuse_stale=args.reuse_stale, clean=args.clean, workers=args.workers,
+                   scheduler=args.scheduler)
     readme = write_report(out)
     print(f"mirrorbench run: {exp.name} done in {time.perf_counter() - t0:.0f} s -> {readme}", file=sys.stderr)
     return 0

@@ -35,6 +35,7 @@ import numpy as np
 from mirrorbench import __version__
 from mirrorbench.bench import scoring
 from mirrorbench.bench.experiment import CLEAN_OVERRIDES, Experiment, config_hash, point_scene
+from mirrorbench.dataset.sources import RendererCache, effects_enabled, render_signature  # noqa: F401
 from mirrorbench.errors import InputError, MirrorbenchError
 
 FRAME_COLUMNS = (
@@ -128,52 +129,33 @@ def dataset_key(scene, frames: int, spp: int, seed: int) -> str:
                         "mirrorbench": __version__})
 
 
-def render_signature(scene) -> str:
-    """Hash of what a :class:`Renderer` bakes into its Mitsuba scene. Poses (rig, marker placement),
-    motion and render settings are per-frame inputs, so sweep points differing only in those share
-    one renderer (its kernels compile once)."""
-    d = scene.to_dict()
-    for k in ("rig", "motion", "render", "name", "description"):
-        d.pop(k, None)
-    for k in ("position_m", "yaw_deg", "tilt_deg"):
-        d["marker"].pop(k, None)
-    return config_hash(d)
+#: Moved to :mod:`mirrorbench.dataset.sources` (the distributed path needs them below bench);
+#: the names stay importable from here.
+RendererPool = RendererCache
 
 
-class RendererPool:
-    """Keeps the last Renderer and reuses it for a render-compatible scene."""
-
-    def __init__(self):
-        self.sig, self.renderer = None, None
-
-    def get(self, scene):
-        sig = render_signature(scene)
-        if sig != self.sig:
-            self.close()
-            from mirrorbench.render.renderer import Renderer
-
-            self.renderer, self.sig = Renderer(scene), sig
-        return self.renderer
-
-    def close(self):
-        if self.renderer is not None and hasattr(self.renderer, "close"):
-            self.renderer.close()
-        self.sig, self.renderer = None, None
+def dataset_dir(scene, cache_dir: Path, frames: int, spp: int, seed: int, reuse_stale: bool = False):
+    """``(directory, complete)``: the point's cache slot ``cache/<scene>-<config key>-<code hash>/``
+    (or, with ``reuse_stale``, the newest complete one of the same config from older source)."""
+    key = dataset_key(scene, frames, spp, seed)
+    code = dataset_code_hash()[:8]
+    d = Path(cache_dir) / f"{scene.name}-{key}-{code}"
+    if (d / ".complete").is_file():
+        return d, True
+    if reuse_stale:
+        old = sorted((p for p in Path(cache_dir).glob(f"{scene.name}-{key}-*") if (p / ".complete").is_file()),
+                     key=lambda p: (p / ".complete").stat().st_mtime)
+        if old:
+            return old[-1], True
+    return d, False
 
 
-def effects_enabled(scene) -> list[str]:
-    """The sensor/link/motion effects ``scene`` enables: any of 'sensor', 'video', 'motion'
-    (empty: the clean sRGB encoding of the render)."""
-    sensor = getattr(scene, "sensor", None)
-    video = getattr(scene, "video", None)
-    out = []
-    if sensor is not None and sensor.enabled:
-        out.append("sensor")
-    if video is not None and video.codec != "none":
-        out.append("video")
-    if sensor is not None and sensor.blur.enabled:
-        out.append("motion")
-    return out
+def mark_complete(d: Path, scene, frames: int, spp: int, seed: int) -> None:
+    """The cache's completion mark (written by the client only, atomically)."""
+    from mirrorbench.dataset.writer import atomic_write_bytes
+
+    atomic_write_bytes(Path(d) / ".complete",
+                       f"{dataset_key(scene, frames, spp, seed)} {dataset_code_hash()[:8]}\n".encode())
 
 
 def ensure_dataset(scene, cache_dir: Path, frames: int, spp: int, seed: int, pool: RendererPool | None = None,
@@ -189,16 +171,9 @@ def ensure_dataset(scene, cache_dir: Path, frames: int, spp: int, seed: int, poo
     scene with all of them off shares the clean one (the pipeline then gives the same bytes)."""
     from mirrorbench.dataset import writer
 
-    key = dataset_key(scene, frames, spp, seed)
-    code = dataset_code_hash()[:8]
-    d = Path(cache_dir) / f"{scene.name}-{key}-{code}"
-    if (d / ".complete").is_file():
+    d, complete = dataset_dir(scene, cache_dir, frames, spp, seed, reuse_stale)
+    if complete:
         return d
-    if reuse_stale:
-        old = sorted((p for p in Path(cache_dir).glob(f"{scene.name}-{key}-*") if (p / ".complete").is_file()),
-                     key=lambda p: (p / ".complete").stat().st_mtime)
-        if old:
-            return old[-1]
     d.parent.mkdir(parents=True, exist_ok=True)
     renderer = pool.get(scene) if pool is not None else None
     if effects_enabled(scene):
@@ -219,7 +194,7 @@ def ensure_dataset(scene, cache_dir: Path, frames: int, spp: int, seed: int, poo
             raise
         # a stale partial dataset of another config in our own cache slot: replace it
         render(overwrite=True)
-    (d / ".complete").write_text(f"{key} {code}\n")
+    mark_complete(d, scene, frames, spp, seed)
     return d
 
 
@@ -227,12 +202,102 @@ def _array(v, shape):
     return np.asarray(v, dtype=float).reshape(shape)
 
 
+def _evaluate_point(exp, pi: int, sc, ds: Path, gt, frame_rows: list, det_rows: list, pose_rows: list,
+                    on_frame=lambda: None) -> None:
+    """Run every detector and solver of ``exp`` on point ``pi``'s dataset ``ds`` (ground truth
+    ``gt``) and append its rows to the three tables; ``on_frame()`` after each frame."""
+    primary = exp.solvers[0]
+    cam, geom, T_body_cam = evaluation_models(sc, exp.evaluate)
+    marker = sc.marker_model()
+    detectors = {name: make_detector(name, cam, geom, marker) for name in exp.detectors}
+    for fi, g_frame in gt.groupby("frame", sort=True):
+        gt_rows = g_frame.to_dict("records")
+        for g in gt_rows:
+            g["corners_px"] = _array(g["corners_px"], (4, 2))
+        img = _read_gray(ds / gt_rows[0]["image"])
+        for name, det in detectors.items():
+            if isinstance(det, GroundTruthDetector):
+                det.gt_rows = gt_rows
+            t1, c1 = time.perf_counter(), time.process_time()
+            dets = det.detect(img)
+            det_wall, det_time = time.perf_counter() - t1, time.process_time() - c1
+            gts, dss = scoring.score_frame(dets, gt_rows)
+            loose = scoring.score_frame(dets, gt_rows, rel_tol=scoring.FOUND_REL_TOL)[0]
+            # Pose for every detection with every solver; the primary solver's time is part
+            # of the processing loop (a real loop solves whatever it detected).
+            poses = {}
+            pose_time = pose_wall = 0.0
+            for j, d in enumerate(dets):
+                for s in exp.solvers:
+                    t2, c2 = time.perf_counter(), time.process_time()
+                    try:
+                        res = _solve(d, cam, geom, marker, s)
+                    except Exception as e:  # a solver failing on a bad quad is a result
+                        res = e
+                    dt, dc = time.perf_counter() - t2, time.process_time() - c2
+                    if s == primary:
+                        pose_time += dc
+                        pose_wall += dt
+                    poses[(j, s)] = (res, dt)
+            n_false = sum(1 for s in dss if s["false_positive"])
+            for g, sc_g, fnd in zip(gt_rows, gts, loose):
+                frame_rows.append({
+                    "point": pi, "frame": int(fi), "detector": name, "marker": g["marker"],
+                    "marker_id": int(g["marker_id"]), "view": g["view"], "in_view": bool(g["in_view"]),
+                    "side_px": float(g["side_px"]), "distance_m": float(g["distance_m"]),
+                    "edge_margin_px": float(g.get("edge_margin_px", np.nan)),
+                    "detected": sc_g["detected"], "found": bool(fnd["detected"]),
+                    "found_corner_rmse_px": fnd["corner_rmse_px"], "corner_rmse_px": sc_g["corner_rmse_px"],
+                    "max_corner_err_px": sc_g["max_corner_err_px"], "decoded_id": sc_g["decoded_id"],
+                    "id_correct": sc_g["id_correct"], "order_rotation": sc_g["order_rotation"],
+                    "method": sc_g["method"], "det_time_s": det_time, "det_wall_s": det_wall,
+                    "proc_time_s": det_time + pose_time, "proc_wall_s": det_wall + pose_wall,
+                    "n_dets_frame": len(dets),
+                    "n_false_frame": n_false})
+            for j, (d, ds_) in enumerate(zip(dets, dss)):
+                gi = ds_["gt_index"]
+                det_rows.append({
+                    "point": pi, "frame": int(fi), "detector": name, "view": d.view, "marker": d.marker,
+                    "id": -1 if d.id is None else int(d.id), "method": d.method, "score": float(d.score),
+                    "correct": ds_["correct"], "false_positive": ds_["false_positive"],
+                    "mirrored_order": ds_["mirrored_order"],
+                    "gt_marker": gt_rows[gi]["marker"] if gi >= 0 else "",
+                    "corner_rmse_px": ds_["corner_rmse_px"],
+                    "corners_px": np.asarray(d.corners_px, float).ravel().tolist()})
+                if gi < 0:
+                    continue
+                g = gt_rows[gi]
+                for s in exp.solvers:
+                    res, dt = poses[(j, s)]
+                    rec = {"point": pi, "frame": int(fi), "detector": name, "marker": g["marker"],
+                           "view": g["view"], "distance_m": float(g["distance_m"]),
+                           "side_px": float(g["side_px"]), "solver": s, "solve_time_s": dt,
+                           "corner_rmse_px": ds_["corner_rmse_px"]}
+                    if isinstance(res, Exception) or res is None:
+                        rec.update(err_t_cm=np.nan, err_rot_deg=np.nan, err_t_body_cm=np.nan,
+                                   err_rot_body_deg=np.nan, flip=False, ambiguous=False,
+                                   reproj_error_px=np.nan)
+                    else:
+                        ps = scoring.pose_scores(res.T_cam_marker, _array(g["T_cam_marker"], (4, 4)),
+                                                 T_body_cam, _array(g["T_body_marker"], (4, 4)))
+                        rec.update(ps, ambiguous=bool(getattr(res, "ambiguous", False)),
+                                   reproj_error_px=float(getattr(res, "reproj_error_px", np.nan)))
+                    pose_rows.append(rec)
+        on_frame()
+
+
 # ----------------------------------------------------------------------------- running
 def run_experiment(exp: Experiment, out_dir, quick: bool = False, cache_dir=None,
-                   progress: bool = True, reuse_stale: bool = False, clean: bool = False) -> Path:
+                   progress: bool = True, reuse_stale: bool = False, clean: bool = False, workers: int = 1,
+                   scheduler: str | None = None) -> Path:
     """Render/score every sweep point of ``exp`` and write the tables (see module doc) into
     ``out_dir``; returns it. Call :func:`mirrorbench.bench.report.write_report` to make the report.
-    ``clean``: apply :data:`CLEAN_OVERRIDES` (no sensor noise, lossless, no motion blur)."""
+    ``clean``: apply :data:`CLEAN_OVERRIDES` (no sensor noise, lossless, no motion blur).
+
+    ``workers`` > 1 or ``scheduler``: the datasets not in the cache render on a Dask cluster
+    (:func:`_render_distributed`; same datasets byte for byte), while this process detects and
+    scores each point as its dataset completes; the tables are the same as with one process
+    (rows in point order), apart from the timing columns."""
     import pandas as pd
     from tqdm import tqdm
 
@@ -251,7 +316,6 @@ def run_experiment(exp: Experiment, out_dir, quick: bool = False, cache_dir=None
         base = base.with_overrides(dict(CLEAN_OVERRIDES))
     points = exp.points(quick)
     frames_n, spp, seed = exp.n_frames(quick), exp.n_spp(quick), exp.seed
-    primary = exp.solvers[0]
     # Validate every point's scene before the first render.
     scenes = [point_scene(base, p, exp.source, exp.variants) for p in points]
     if clean:  # after the variants, which may switch effects on
@@ -259,10 +323,24 @@ def run_experiment(exp: Experiment, out_dir, quick: bool = False, cache_dir=None
 
     frame_rows, det_rows, pose_rows, datasets = [], [], [], []
     t_render = t_eval = 0.0
+    cluster_info = None
+    if workers > 1 or scheduler:
+        res = _render_distributed(exp, points, scenes, cache, frames_n, spp, seed, reuse_stale, progress,
+                                  workers, scheduler)
+        if res is not None:
+            per_point, t_render, t_eval, cluster_info = res
+            for pi in range(len(points)):
+                fr, dr_, pr, entry = per_point[pi]
+                frame_rows += fr
+                det_rows += dr_
+                pose_rows += pr
+                datasets.append(entry)
     pool = RendererPool()
     bar = tqdm(total=len(points) * frames_n, unit="frame", desc=exp.name, disable=not progress,
                dynamic_ncols=True, file=sys.stderr, smoothing=0.0)
     for pi, (pt, sc) in enumerate(zip(points, scenes)):
+        if cluster_info is not None:  # rendered and scored on the cluster
+            break
         bar.set_postfix_str(", ".join(f"{k}={v}" for k, v in pt.items()) + " (render)")
         t0 = time.perf_counter()
         # A sweep over render.spp sets the spp per point (spp convergence).
@@ -274,83 +352,7 @@ def run_experiment(exp: Experiment, out_dir, quick: bool = False, cache_dir=None
                          **{k: v for k, v in pt.items()}})
         bar.set_postfix_str(", ".join(f"{k}={v}" for k, v in pt.items()) + " (detect)")
         t0 = time.perf_counter()
-        cam, geom, T_body_cam = evaluation_models(sc, exp.evaluate)
-        marker = sc.marker_model()
-        detectors = {name: make_detector(name, cam, geom, marker) for name in exp.detectors}
-        for fi, g_frame in gt.groupby("frame", sort=True):
-            gt_rows = g_frame.to_dict("records")
-            for g in gt_rows:
-                g["corners_px"] = _array(g["corners_px"], (4, 2))
-            img = _read_gray(ds / gt_rows[0]["image"])
-            for name, det in detectors.items():
-                if isinstance(det, GroundTruthDetector):
-                    det.gt_rows = gt_rows
-                t1, c1 = time.perf_counter(), time.process_time()
-                dets = det.detect(img)
-                det_wall, det_time = time.perf_counter() - t1, time.process_time() - c1
-                gts, dss = scoring.score_frame(dets, gt_rows)
-                loose = scoring.score_frame(dets, gt_rows, rel_tol=scoring.FOUND_REL_TOL)[0]
-                # Pose for every detection with every solver; the primary solver's time is part
-                # of the processing loop (a real loop solves whatever it detected).
-                poses = {}
-                pose_time = pose_wall = 0.0
-                for j, d in enumerate(dets):
-                    for s in exp.solvers:
-                        t2, c2 = time.perf_counter(), time.process_time()
-                        try:
-                            res = _solve(d, cam, geom, marker, s)
-                        except Exception as e:  # a solver failing on a bad quad is a result
-                            res = e
-                        dt, dc = time.perf_counter() - t2, time.process_time() - c2
-                        if s == primary:
-                            pose_time += dc
-                            pose_wall += dt
-                        poses[(j, s)] = (res, dt)
-                n_false = sum(1 for s in dss if s["false_positive"])
-                for g, sc_g, fnd in zip(gt_rows, gts, loose):
-                    frame_rows.append({
-                        "point": pi, "frame": int(fi), "detector": name, "marker": g["marker"],
-                        "marker_id": int(g["marker_id"]), "view": g["view"], "in_view": bool(g["in_view"]),
-                        "side_px": float(g["side_px"]), "distance_m": float(g["distance_m"]),
-                        "edge_margin_px": float(g.get("edge_margin_px", np.nan)),
-                        "detected": sc_g["detected"], "found": bool(fnd["detected"]),
-                        "found_corner_rmse_px": fnd["corner_rmse_px"], "corner_rmse_px": sc_g["corner_rmse_px"],
-                        "max_corner_err_px": sc_g["max_corner_err_px"], "decoded_id": sc_g["decoded_id"],
-                        "id_correct": sc_g["id_correct"], "order_rotation": sc_g["order_rotation"],
-                        "method": sc_g["method"], "det_time_s": det_time, "det_wall_s": det_wall,
-                        "proc_time_s": det_time + pose_time, "proc_wall_s": det_wall + pose_wall,
-                        "n_dets_frame": len(dets),
-                        "n_false_frame": n_false})
-                for j, (d, ds_) in enumerate(zip(dets, dss)):
-                    gi = ds_["gt_index"]
-                    det_rows.append({
-                        "point": pi, "frame": int(fi), "detector": name, "view": d.view, "marker": d.marker,
-                        "id": -1 if d.id is None else int(d.id), "method": d.method, "score": float(d.score),
-                        "correct": ds_["correct"], "false_positive": ds_["false_positive"],
-                        "mirrored_order": ds_["mirrored_order"],
-                        "gt_marker": gt_rows[gi]["marker"] if gi >= 0 else "",
-                        "corner_rmse_px": ds_["corner_rmse_px"],
-                        "corners_px": np.asarray(d.corners_px, float).ravel().tolist()})
-                    if gi < 0:
-                        continue
-                    g = gt_rows[gi]
-                    for s in exp.solvers:
-                        res, dt = poses[(j, s)]
-                        rec = {"point": pi, "frame": int(fi), "detector": name, "marker": g["marker"],
-                               "view": g["view"], "distance_m": float(g["distance_m"]),
-                               "side_px": float(g["side_px"]), "solver": s, "solve_time_s": dt,
-                               "corner_rmse_px": ds_["corner_rmse_px"]}
-                        if isinstance(res, Exception) or res is None:
-                            rec.update(err_t_cm=np.nan, err_rot_deg=np.nan, err_t_body_cm=np.nan,
-                                       err_rot_body_deg=np.nan, flip=False, ambiguous=False,
-                                       reproj_error_px=np.nan)
-                        else:
-                            ps = scoring.pose_scores(res.T_cam_marker, _array(g["T_cam_marker"], (4, 4)),
-                                                     T_body_cam, _array(g["T_body_marker"], (4, 4)))
-                            rec.update(ps, ambiguous=bool(getattr(res, "ambiguous", False)),
-                                       reproj_error_px=float(getattr(res, "reproj_error_px", np.nan)))
-                        pose_rows.append(rec)
-            bar.update(1)
+        _evaluate_point(exp, pi, sc, ds, gt, frame_rows, det_rows, pose_rows, on_frame=lambda: bar.update(1))
         t_eval += time.perf_counter() - t0
     bar.close()
     pool.close()
@@ -374,10 +376,94 @@ def run_experiment(exp: Experiment, out_dir, quick: bool = False, cache_dir=None
         "machine": {"platform": platform.platform(), "processor": platform.processor(),
                     "cpu_count": os.cpu_count(), "python": platform.python_version()},
         "versions": _versions(),
+        **({"cluster": cluster_info} if cluster_info is not None else {}),
         "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }
     _atomic_text(json.dumps(info, indent=2, default=_json_default), out / "run.json")
     return out
+
+
+def _needs_overwrite(d: Path, cfg_hash: str) -> bool:
+    """A stale dataset of another config (or files without a manifest) in our own cache slot."""
+    from mirrorbench.dataset import writer
+
+    man = d / writer.MANIFEST
+    if man.is_file():
+        try:
+            return json.loads(man.read_text()).get("config_hash") != cfg_hash
+        except (OSError, ValueError, AttributeError):
+            return True
+    return any((d / q).exists() for q in (writer.GT_TABLE, writer.IMAGES, writer.SHARDS))
+
+
+def _render_distributed(exp, points, scenes, cache: Path, frames_n: int, spp: int, seed: int, reuse_stale: bool,
+                        progress: bool, workers: int, scheduler):
+    """Render the points' missing datasets on a Dask cluster and score each as it completes.
+
+    Returns ``({point: (frame rows, detection rows, pose rows, dataset entry)}, render s, evaluate s,
+    cluster info)``, or None when every dataset is already in the cache (nothing to distribute).
+    A failed frame does not stop the other points; the run then ends with an error listing every
+    failed frame (no tables: they would miss frames), and a rerun retries exactly those."""
+    from mirrorbench.dataset import distributed as dist
+    from mirrorbench.dataset import sources, writer
+    from mirrorbench.dataset.reader import load_dataset
+    from mirrorbench.render.variant import variant_info
+
+    todo, cached = [], []
+    for pi, (pt, sc) in enumerate(zip(points, scenes)):
+        spp_pt = int(pt.get("render.spp", spp))
+        d, complete = dataset_dir(sc, cache, frames_n, spp_pt, seed, reuse_stale)
+        (cached if complete else todo).append((pi, d, spp_pt))
+    if not todo:
+        return None
+    per_point: dict = {}
+    t_eval = [0.0]
+
+    def evaluate(pi, d):
+        t0 = time.perf_counter()
+        _, gt = load_dataset(d)
+        rows = ([], [], [])
+        _evaluate_point(exp, pi, scenes[pi], d, gt, *rows)
+        per_point[pi] = (*rows, {"point": pi, "dataset": str(d), "effects": effects_enabled(scenes[pi]),
+                                 **{k: v for k, v in points[pi].items()}})
+        t_eval[0] += time.perf_counter() - t0
+
+    # The manifest records the variant as the in-process path does (from its renderer).
+    vinfo = {"variant": variant_info()["variant"]}
+    jobs, job_point = [], []
+    for pi, d, spp_pt in todo:
+        sc = scenes[pi]
+        kind = sources.source_kind(sc)
+        plan = writer.plan_dataset(sc, d, frames_n, spp_pt, seed, None, sources.postprocess_name(kind),
+                                   variant_info=vinfo)
+        # a sequence always renders afresh (its state starts at frame 0), as in one process
+        overwrite = kind != sources.CLEAN or _needs_overwrite(d, plan.cfg_hash)
+        d.parent.mkdir(parents=True, exist_ok=True)
+        jobs.append(dist.Job(plan=plan, kind=kind, overwrite=overwrite, label=f"point {pi}"))
+        job_point.append((pi, d, spp_pt))
+    for pi, d, _ in cached:
+        evaluate(pi, d)
+
+    def on_done(ji, job):
+        pi, d, spp_pt = job_point[ji]
+        if job.ok:
+            mark_complete(d, scenes[pi], frames_n, spp_pt, seed)
+            evaluate(pi, d)
+
+    t0 = time.perf_counter()
+    with dist.ClusterSession(workers, scheduler) as session:
+        summary = dist.run_jobs(session, jobs, progress=progress, desc=exp.name, on_done=on_done)
+    dist.sweep_stale_temporaries(jobs)
+    t_render = time.perf_counter() - t0 - (t_eval[0])
+    if summary.failed:
+        raise dist.FramesFailed(f"{summary.n_failed()} frame(s) failed (the other frames and points are cached; "
+                                "rerun the same command to retry them):\n" + summary.failure_text(),
+                                summary.failed)
+    info = {"workers": summary.workers, "scheduler": scheduler, "tasks": summary.tasks, "retried": summary.retried,
+            "rendered": summary.rendered, "resumed": summary.resumed, "cached_points": len(cached),
+            "render_wall_s": summary.wall_s, "per_frame_s": {k: v for k, v in summary.timings.items()
+                                                             if k.endswith("_s")}}
+    return per_point, t_render, t_eval[0], info
 
 
 def _solve(det, camera, geometry, marker, solver):
@@ -406,15 +492,20 @@ def _with_point_cols(df, point_df):
 
 
 def _atomic_parquet(df, path: Path):
-    tmp = path.with_name(path.name + ".tmp")
-    df.to_parquet(tmp, index=False)
-    os.replace(tmp, path)
+    from mirrorbench.dataset.writer import temporary_name
+
+    tmp = temporary_name(path)
+    try:
+        df.to_parquet(tmp, index=False)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
 
 
 def _atomic_text(text: str, path: Path):
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    from mirrorbench.dataset.writer import atomic_write_bytes
+
+    atomic_write_bytes(path, text.encode())
 
 
 def _json_default(o):

@@ -4,6 +4,11 @@ Everything is validated (scene file, every field, the frame/spp/seed values, the
 directory's writability, a conflicting dataset) before anything is rendered; a failure at that
 stage leaves nothing behind. An interrupted render keeps its complete frames; rerunning the same
 command resumes it.
+
+``--workers N`` (N > 1) renders on a local Dask cluster of N spawned worker processes,
+``--scheduler ADDRESS`` on the workers of a running Dask cluster (they must see DIR); the files
+are the same, byte for byte, as with one process (see :mod:`mirrorbench.dataset.distributed`).
+A frame that fails there is listed at the end (the others are written; rerun to retry it).
 """
 
 from __future__ import annotations
@@ -24,7 +29,30 @@ def register(subparsers) -> None:
     p.add_argument("--exr", action="store_true", help="also write linear EXR images")
     p.add_argument("--overwrite", action="store_true", help="replace a dataset with another config in DIR")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_cluster_flags(p)
     p.set_defaults(func=run_render)
+
+
+def add_cluster_flags(p) -> None:
+    """``--workers N`` and ``--scheduler ADDRESS`` (shared by ``render`` and ``run``)."""
+    p.add_argument("--workers", type=_positive_int, default=1, metavar="N",
+                   help="worker processes: 1 (default) renders in this process; N > 1 starts a local Dask "
+                        "cluster of N spawned processes (loopback only); with --scheduler, wait for N workers")
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="render on the workers of a running Dask scheduler (e.g. tcp://127.0.0.1:8786); "
+                        "workers need the project installed and must see the output directory")
+
+
+def _positive_int(text: str) -> int:
+    import argparse
+
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {v}")
+    return v
 
 
 def run_render(args) -> int:
@@ -42,8 +70,19 @@ def run_render(args) -> int:
     scene = load_scene(args.scene, overrides)
     # Geometry sanity before rendering: the models build (raises clear InputErrors).
     scene.camera_model(), scene.marker_model(), scene.mirror_model().geometry(scene.camera_mount())
-    out = render_dataset(scene, args.out, progress=not args.no_progress, overwrite=args.overwrite)
-    print(f"mirrorbench render: wrote {scene.render.frames} frame(s) to {out}")
+    if args.workers == 1 and not args.scheduler:  # in this process; Dask is never imported
+        out = render_dataset(scene, args.out, progress=not args.no_progress, overwrite=args.overwrite)
+        print(f"mirrorbench render: wrote {scene.render.frames} frame(s) to {out}")
+        return 0
+    from mirrorbench.dataset.distributed import render_dataset_distributed
+
+    summaries: list = []
+    out = render_dataset_distributed(scene, args.out, progress=not args.no_progress, overwrite=args.overwrite,
+                                     workers=args.workers, scheduler=args.scheduler, summary_out=summaries)
+    s = summaries[-1]
+    print(f"mirrorbench render: wrote {scene.render.frames} frame(s) to {out} ({s.workers} worker(s), "
+          f"{s.rendered} rendered, {s.resumed} resumed, {s.retried} retried, {s.tasks} tasks, "
+          f"{s.wall_s:.1f} s)")
     return 0
 
 
