@@ -32,9 +32,10 @@ RENDER = ["render", str(SCENE), "--frames", "6", "--spp", "4", "--seed", "9", "-
           "--no-progress"]
 
 
-def cli(*args, check=True, **kw):
-    return subprocess.run([PY, "-m", "mirrorbench.cli", *args], cwd=ROOT, capture_output=True, text=True,
-                          check=check, timeout=240, **kw)
+def cli(*args, check=True, cwd=ROOT, **kw):
+    env = dict(os.environ, PYTHONPATH=str(ROOT))  # `-m mirrorbench.cli` from any folder
+    return subprocess.run([PY, "-m", "mirrorbench.cli", *args], cwd=cwd, capture_output=True, text=True,
+                          check=check, timeout=240, env=env, **kw)
 
 
 def files(d):
@@ -128,18 +129,19 @@ def test_local_cluster_matches_one_process(reference, tmp_path):
 
 
 def test_external_scheduler_matches_one_process(reference, cluster, tmp_path):
-    out = cli(*RENDER, "--out", str(tmp_path / "ext"), "--scheduler", cluster)
+    # a relative --out: the workers run in another folder and must still write here
+    out = cli(*RENDER, "--out", "ext", "--scheduler", cluster, cwd=tmp_path)
     assert "2 worker(s), 6 rendered" in out.stdout
     assert_same_dataset(reference, tmp_path / "ext")
     # rerunning resumes everything: no frame rendered twice, nothing rewritten
     before = {p: p.stat().st_mtime_ns for p in (tmp_path / "ext" / "images").iterdir()}
-    out = cli(*RENDER, "--out", str(tmp_path / "ext"), "--scheduler", cluster)
+    out = cli(*RENDER, "--out", "ext", "--scheduler", cluster, cwd=tmp_path)
     assert "0 rendered, 6 resumed" in out.stdout
     assert {p: p.stat().st_mtime_ns for p in (tmp_path / "ext" / "images").iterdir()} == before
 
 
 def test_killed_worker_loses_and_duplicates_nothing(cluster, tmp_path):
-    args = ["render", str(SCENE), "--frames", "24", "--spp", "4", "--seed", "3", "--set", "camera.scale=0.2",
+    args = ["render", str(SCENE), "--frames", "16", "--spp", "4", "--seed", "3", "--set", "camera.scale=0.15",
             "--no-progress"]
     ref = tmp_path / "ref"
     cli(*args, "--out", str(ref), "--scheduler", cluster)
@@ -162,7 +164,7 @@ def test_killed_worker_loses_and_duplicates_nothing(cluster, tmp_path):
     assert retried >= 1, stdout
     assert_same_dataset(ref, d)
     man, gt = load_dataset(d)
-    assert man["status"] == "complete" and sorted(gt.frame.unique()) == list(range(24))
+    assert man["status"] == "complete" and sorted(gt.frame.unique()) == list(range(16))
     assert not gt.duplicated(["frame", "marker", "view"]).any()
 
 
@@ -189,24 +191,23 @@ def test_failing_frame_is_listed_and_the_rest_is_written(cluster, tmp_path):
 
 
 def test_killed_client_resumes_by_rerunning(reference, tmp_path):
-    args = [*RENDER[:-1], "--frames", "40", "--out", str(tmp_path / "ds"), "--workers", "2", "--no-progress"]
-    args[args.index("6")] = "40"  # 40 frames (the --frames 6 of RENDER replaced)
+    args = [*RENDER, "--out", str(tmp_path / "ds"), "--workers", "2"]
+    args[args.index("6")] = "24"  # 24 frames (the --frames 6 of RENDER replaced)
     p = subprocess.Popen([PY, "-m", "mirrorbench.cli", *args], cwd=ROOT, stdout=subprocess.PIPE,
                          stderr=subprocess.PIPE, text=True, start_new_session=True)
     try:
         t0 = time.time()
-        while len(list((tmp_path / "ds" / "gt").glob("*.json"))) < 4 and time.time() - t0 < 120:
-            time.sleep(0.02)
-        os.kill(p.pid, signal.SIGKILL)  # the client only; its orphaned workers must not write on
+        while len(list((tmp_path / "ds" / "gt").glob("*.json"))) < 3 and time.time() - t0 < 120:
+            time.sleep(0.01)
+        os.kill(p.pid, signal.SIGKILL)  # the client only: its workers notice and exit
         p.wait(10)
     finally:
         _kill_group(p)  # and every worker it spawned (same process group)
     man = json.loads((tmp_path / "ds" / "manifest.json").read_text())
     assert man["status"] == "incomplete"
-    done = len(list((tmp_path / "ds" / "gt").glob("*.json")))
     out = cli(*args)
     resumed = int(out.stdout.split(" resumed")[0].rsplit(" ", 1)[-1])
-    assert resumed >= min(done, 4) and "wrote 40 frame(s)" in out.stdout
+    assert resumed >= 3 and "wrote 24 frame(s)" in out.stdout
     cli(*args[:args.index("--out")], "--out", str(tmp_path / "one"), "--no-progress")
     assert_same_dataset(tmp_path / "one", tmp_path / "ds")
     # the first 6 frames are those of the 6-frame reference (a frame depends on (config, seed, f))

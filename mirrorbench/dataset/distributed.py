@@ -50,7 +50,7 @@ import threading
 import time
 import uuid
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from distributed.diagnostics.plugin import WorkerPlugin
@@ -250,14 +250,20 @@ def _check_dir(path: str, token: str) -> str | None:
         return f"cannot read {path}: {e.strerror or e}"
 
 
-def _suspicious(dask_scheduler=None, keys=()):
-    """On the scheduler: how often each task was on a worker that died (Dask's retry counter)."""
-    out = {}
-    for k in keys:
-        ts = dask_scheduler.tasks.get(k)
-        if ts is not None:
-            out[k] = int(ts.suspicious)
-    return out
+def _suspicious_fn():
+    """A function for the scheduler: how often each task was on a worker that died (Dask's retry
+    counter). Built as a closure so that it is pickled by value: the scheduler needs no
+    mirrorbench."""
+
+    def suspicious(dask_scheduler=None, keys=()):
+        out = {}
+        for k in keys:
+            ts = dask_scheduler.tasks.get(k)
+            if ts is not None:
+                out[k] = int(ts.suspicious)
+        return out
+
+    return suspicious
 
 
 # --------------------------------------------------------------------------- client side
@@ -302,7 +308,10 @@ class ClusterSession:
                 raise MirrorbenchError(f"--scheduler {self.scheduler}: fewer than {want} worker(s) after "
                                        f"{self.wait_s:.0f} s") from None
         else:
-            with dask.config.set({"distributed.worker.multiprocessing-method": "spawn"}):
+            # spawn (never fork after Dr.Jit started); no statistical profiler: nobody reads it
+            # without a dashboard, and its history (1000 one-second cycles) grows the workers' memory
+            with dask.config.set({"distributed.worker.multiprocessing-method": "spawn",
+                                  "distributed.worker.profile.enabled": False}):
                 self.cluster = LocalCluster(n_workers=self.n_workers, threads_per_worker=1, processes=True,
                                             host="127.0.0.1", dashboard_address=None,
                                             silence_logs=logging.CRITICAL)
@@ -412,7 +421,7 @@ class RunSummary:
     wall_s: float = 0.0
     task_s: float = 0.0
     timings: dict = field(default_factory=dict)
-    rss: list = field(default_factory=list)      # (task index, host, pid, rss bytes)
+    rss: list = field(default_factory=list)      # per task in completion order: (frames, host, pid, rss bytes)
     workers: int = 0
 
     def failure_text(self, limit: int = 20) -> str:
@@ -442,7 +451,8 @@ def start_jobs(session: ClusterSession, jobs) -> list[Job]:
     directory the workers cannot see. Returns the jobs."""
     checked = set()
     for job in jobs:
-        plan = job.plan
+        # workers may run in another folder (or on another machine): give them absolute paths
+        job.plan = plan = replace(job.plan, out=Path(os.path.abspath(job.plan.out)))
         _, created = writer.prepare_output(plan.out, plan.cfg_hash, job.overwrite)
         try:
             parent = plan.out.resolve().parent
@@ -535,7 +545,7 @@ def run_jobs(session: ClusterSession, jobs, *, progress: bool = True, desc: str 
             for k, v in res["timings"].items():
                 summary.timings[k] = summary.timings.get(k, 0) + v
             summary.task_s += res["task_s"]
-            summary.rss.append((summary.tasks, res["host"], res["pid"], res["rss_bytes"]))
+            summary.rss.append((len(frames), res["host"], res["pid"], res["rss_bytes"]))
             frames_done(ji, res["shards"], res["errors"])
             return
         exc = fut.exception() if fut.status == "error" else None
@@ -558,7 +568,7 @@ def run_jobs(session: ClusterSession, jobs, *, progress: bool = True, desc: str 
         keys = [f.key for f in list(inflight) + held]
         if keys:
             try:
-                suspicious.update(client.run_on_scheduler(_suspicious, keys=keys))
+                suspicious.update(client.run_on_scheduler(_suspicious_fn(), keys=keys))
             except Exception:  # the scheduler may refuse run_on_scheduler: retries then go uncounted
                 pass
         held.clear()
@@ -626,6 +636,7 @@ def render_dataset_distributed(scene, out_dir, *, frames=None, spp=None, seed=No
     with ClusterSession(workers, scheduler) as session:
         summary = run_jobs(session, [job], progress=progress, desc=f"render {scene.name}")
     sweep_stale_temporaries([job])
+    plan = job.plan
     if summary_out is not None:
         summary_out.append(summary)
     if summary.failed:
