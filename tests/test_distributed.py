@@ -192,7 +192,7 @@ def test_failing_frame_is_listed_and_the_rest_is_written(cluster, tmp_path):
 
 def test_killed_client_resumes_by_rerunning(reference, tmp_path):
     args = [*RENDER, "--out", str(tmp_path / "ds"), "--workers", "2"]
-    args[args.index("6")] = "24"  # 24 frames (the --frames 6 of RENDER replaced)
+    args[args.index("6")] = "40"  # 40 frames (the --frames 6 of RENDER replaced)
     p = subprocess.Popen([PY, "-m", "mirrorbench.cli", *args], cwd=ROOT, stdout=subprocess.PIPE,
                          stderr=subprocess.PIPE, text=True, start_new_session=True)
     try:
@@ -207,7 +207,7 @@ def test_killed_client_resumes_by_rerunning(reference, tmp_path):
     assert man["status"] == "incomplete"
     out = cli(*args)
     resumed = int(out.stdout.split(" resumed")[0].rsplit(" ", 1)[-1])
-    assert resumed >= 3 and "wrote 24 frame(s)" in out.stdout
+    assert resumed >= 3 and "wrote 40 frame(s)" in out.stdout
     cli(*args[:args.index("--out")], "--out", str(tmp_path / "one"), "--no-progress")
     assert_same_dataset(tmp_path / "one", tmp_path / "ds")
     # the first 6 frames are those of the 6-frame reference (a frame depends on (config, seed, f))

@@ -80,6 +80,7 @@ def main(argv=None) -> int:
           f"blocks; workers compared: 1 process vs {ns}")
     sessions, renderer = {}, None
     rates: dict = {0: [], **{n: [] for n in ns}}
+    cpu: dict = {0: [], **{n: [] for n in ns}}  # process CPU seconds per frame (load-robust)
     task_over: dict = {n: [] for n in ns}
     timings: dict = {}
     try:
@@ -91,15 +92,17 @@ def main(argv=None) -> int:
             dist.run_jobs(s, [dist.Job(plan=plan)], progress=False)
         for blk in range(a.blocks):
             seed = 100 + blk
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             writer.render_dataset(scene, tmp / f"p{blk}", frames=a.frames, seed=seed, progress=False,
                                   renderer=renderer)
             rates[0].append(a.frames / (time.perf_counter() - t0))
+            cpu[0].append((time.process_time() - c0) / a.frames)
             for n in ns:
                 plan = writer.plan_dataset(scene, tmp / f"d{n}-{blk}", a.frames, seed=seed,
                                            variant_info={"variant": renderer.variant})
                 summ = dist.run_jobs(sessions[n], [dist.Job(plan=plan)], progress=False)
                 rates[n].append(a.frames / summ.wall_s)
+                cpu[n].append(summ.timings.get("cpu_s", 0) / a.frames)
                 task_over[n].append((summ.wall_s * n - summ.task_s) / max(1, summ.tasks))
                 for k, v in summ.timings.items():
                     timings[k] = timings.get(k, 0) + v
@@ -127,10 +130,11 @@ def main(argv=None) -> int:
         camm, geom, _ = evaluation_models(scene, EvaluateConfig())
         det = make_detector("opencv+cra", camm, geom, scene.marker_model())
         imgs = [cv2.imread(str(p), cv2.IMREAD_GRAYSCALE) for p in sorted((tmp / "p0" / "images").glob("*.png"))]
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         for im in imgs:
             det.detect(im)
         detect_ms = 1000 * (time.perf_counter() - t0) / max(1, len(imgs))
+        detect_cpu_ms = 1000 * (time.process_time() - c0) / max(1, len(imgs))
     finally:
         for s in sessions.values():
             s.close()
@@ -156,6 +160,9 @@ def main(argv=None) -> int:
         print(f"  {n} Dask worker(s)              : {np.mean(rates[n]):6.3f}  {[round(x, 3) for x in rates[n]]}")
     for n in ns:
         print(f"speed-up {n} workers / 1 process: {np.mean(rates[n]) / base:.2f}x  (ideal {n}x on >= {n} free cores)")
+    print("CPU seconds per frame (all threads of the rendering process; what a cluster is sized by):")
+    print(f"  1 process: {np.mean(cpu[0]):.2f} core-s/frame; " +
+          "; ".join(f"{n} workers: {np.mean(cpu[n]):.2f} core-s/frame" for n in ns))
     if e2e:
         print(f"end-to-end `mirrorbench render --frames {a.frames}`: " +
               ", ".join(f"--workers {n}: {t:.1f} s" for n, t in e2e.items()) +
@@ -164,11 +171,16 @@ def main(argv=None) -> int:
           f"{1000 * np.mean([np.mean(v) for v in task_over.values()]):.1f} ms "
           f"(batches of {dist.batch_size(a.frames, ns[-1])} frame(s))")
     real_n = max(1, summ_real.timings.get("rendered", 1))
-    print("per-frame cost (ms/frame, on the workers; detect in this process):")
+    render_cpu = (timings.get("cpu_s", 0) - timings.get("writer_cpu_s", 0)) / rendered
+    sensor_cpu = ((summ_real.timings.get("cpu_s", 0) - summ_real.timings.get("writer_cpu_s", 0)) / real_n
+                  - render_cpu)
+    print("per-frame cost (ms/frame wall on the workers, detect in this process; CPU rows in core-ms/frame):")
     rows = [("render", timings.get("render_s", 0) / rendered), ("sensor (ISP + H.264)",
             summ_real.timings.get("sensor_s", 0) / real_n), ("encode (sRGB + PNG)", timings.get("encode_s", 0) / rendered),
             ("ground truth", timings.get("gt_s", 0) / rendered), ("write", timings.get("write_s", 0) / rendered),
-            ("detect (opencv+cra)", detect_ms / 1000)]
+            ("  encode+GT+write CPU", timings.get("writer_cpu_s", 0) / rendered),
+            ("render CPU (Dr.Jit)", render_cpu), ("sensor CPU (estimate)", sensor_cpu),
+            ("detect (opencv+cra)", detect_ms / 1000), ("  detect CPU", detect_cpu_ms / 1000)]
     for name, v in rows:
         print(f"  {name:22s} {1000 * v:8.1f}")
     print(f"after: {_load()}")

@@ -49,7 +49,15 @@ def _run(args) -> int:
                    reuse_stale=args.reuse_stale, clean=args.clean, workers=args.workers,
                    scheduler=args.scheduler)
     readme = write_report(out)
-    print(f"mirrorbench run: {exp.name} done in {time.perf_counter() - t0:.0f} s -> {readme}", file=sys.stderr)
+    cluster = ""
+    if args.workers > 1 or args.scheduler:
+        import json
+
+        c = json.loads((out / "run.json").read_text()).get("cluster")
+        cluster = (f" ({c['workers']} worker(s): {c['rendered']} frames rendered, {c['resumed']} resumed, "
+                   f"{c['retried']} retried, {c['tasks']} tasks)" if c else " (every dataset was cached)")
+    print(f"mirrorbench run: {exp.name} done in {time.perf_counter() - t0:.0f} s{cluster} -> {readme}",
+          file=sys.stderr)
     return 0
 
 

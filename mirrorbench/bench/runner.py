@@ -17,6 +17,11 @@ Writes into the output directory (the report writer reads only these):
 Datasets are cached under ``cache/<scene>-<hash>/`` keyed by the hash of everything that changes
 the images (scene config at the point, frames, spp, seed, mirrorbench version), so a rerun or
 ``mirrorbench report`` never re-renders.
+
+With ``workers`` > 1 or a ``scheduler`` the missing datasets render on a Dask cluster
+(:mod:`mirrorbench.dataset.distributed`: clean points as frame batches, sensor/video points as
+one task each) while this process scores every point as its dataset completes; the datasets are
+the same files and the tables the same rows (timings aside); ``run.json`` gains ``cluster``.
 """
 
 from __future__ import annotations

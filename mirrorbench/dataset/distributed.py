@@ -198,7 +198,7 @@ def _render_task(plan, frames, kind: str, postprocess, sequence: bool, expect: d
     """One work unit on a worker: ``frames`` of ``plan`` (a batch, or a whole sequence)."""
     import drjit as dr
 
-    t_start = time.perf_counter()
+    t_start, c_start = time.perf_counter(), time.process_time()
     st = _worker_state()
     with st.lock:
         fp = st.ensure_variant()
@@ -214,7 +214,7 @@ def _render_task(plan, frames, kind: str, postprocess, sequence: bool, expect: d
         try:
             renderer = st.cache.get(plan.scene)
         except Exception as e:  # the scene cannot be built: every frame of the unit fails alike
-            return _result(t_start, {}, {int(f): writer.error_text(e) for f in frames}, timings, threads)
+            return _result(t_start, c_start, {}, {int(f): writer.error_text(e) for f in frames}, timings, threads)
         if postprocess is not None:  # a user's stateful callable: a fresh copy per sequence task
             target, pp, close = renderer, postprocess, getattr(postprocess, "close", lambda: None)
         else:
@@ -224,10 +224,11 @@ def _render_task(plan, frames, kind: str, postprocess, sequence: bool, expect: d
                                                   on_error="record", timings=timings)
         finally:
             close()
-    return _result(t_start, shards, errors, timings, threads)
+    return _result(t_start, c_start, shards, errors, timings, threads)
 
 
-def _result(t_start, shards, errors, timings, threads) -> dict:
+def _result(t_start, c_start, shards, errors, timings, threads) -> dict:
+    timings["cpu_s"] = time.process_time() - c_start  # the whole worker process, Dr.Jit's threads too
     try:
         import psutil
 
@@ -295,7 +296,6 @@ class ClusterSession:
         import dask
         from distributed import Client, LocalCluster
 
-        self.expect = process_fingerprint()
         if self.scheduler:
             try:
                 self.client = Client(self.scheduler, timeout=CONNECT_S, set_as_default=False)
@@ -316,6 +316,7 @@ class ClusterSession:
                                             host="127.0.0.1", dashboard_address=None,
                                             silence_logs=logging.CRITICAL)
             self.client = Client(self.cluster, set_as_default=False)
+        self.expect = process_fingerprint()
         self._setup_workers()
 
     def _setup_workers(self):

@@ -465,8 +465,10 @@ def error_text(e: BaseException, limit: int = 500) -> str:
     return text if len(text) <= limit else text[:limit - 3] + "..."
 
 
-#: Per-frame cost buckets :func:`render_frames` accumulates (seconds), and the frame counts.
-TIMING_KEYS = ("render_s", "sensor_s", "encode_s", "gt_s", "write_s", "rendered", "resumed")
+#: Per-frame cost buckets :func:`render_frames` accumulates: wall seconds per stage, the frame
+#: counts, and ``writer_cpu_s`` (CPU seconds of the thread that encodes, computes the ground truth
+#: and writes; robust to other load on the machine).
+TIMING_KEYS = ("render_s", "sensor_s", "encode_s", "gt_s", "write_s", "rendered", "resumed", "writer_cpu_s")
 
 
 def render_frames(plan: DatasetPlan, renderer, frames, *, postprocess=None, skip_done: bool = True,
@@ -553,6 +555,7 @@ def write_frame(plan: DatasetPlan, f: int, rgb: np.ndarray, img, camera, timings
     ``img``: the postprocessed uint8 image, or None for the sRGB encoding of ``rgb``."""
     tm = timings if timings is not None else {}
     out, T_wb, T_wm = plan.out, *plan.pose(f)
+    c0 = time.thread_time()
     t0 = time.perf_counter()
     img = linear_to_srgb8(rgb) if img is None else img
     name = f"{IMAGES}/{f:06d}.png"
@@ -576,7 +579,8 @@ def write_frame(plan: DatasetPlan, f: int, rgb: np.ndarray, img, camera, timings
     t1 = time.perf_counter()
     atomic_write_json(out / SHARDS / f"{f:06d}.json", shard)
     wr += time.perf_counter() - t1
-    for k, v in (("encode_s", enc), ("gt_s", t1 - t0), ("write_s", wr), ("rendered", 1)):
+    for k, v in (("encode_s", enc), ("gt_s", t1 - t0), ("write_s", wr), ("rendered", 1),
+                 ("writer_cpu_s", time.thread_time() - c0)):
         tm[k] = tm.get(k, 0) + v
     return shard
 
