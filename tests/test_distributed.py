@@ -52,6 +52,13 @@ def assert_same_dataset(a, b):
     assert verify_dataset(a) == [] and verify_dataset(b) == []
 
 
+def main_here(*args):
+    """The CLI in this process (no interpreter start-up: the baselines of the comparisons)."""
+    from mirrorbench.cli import main
+
+    assert main(list(args)) == 0
+
+
 def _kill_group(p: subprocess.Popen):
     try:
         os.killpg(p.pid, signal.SIGKILL)
@@ -64,8 +71,7 @@ def _kill_group(p: subprocess.Popen):
 def reference(tmp_path_factory):
     """The in-process dataset (today's path, no Dask) every distributed run must reproduce."""
     d = tmp_path_factory.mktemp("ref") / "ds"
-    out = cli(*RENDER, "--out", str(d), "--workers", "1")
-    assert "wrote 6 frame(s)" in out.stdout
+    main_here(*RENDER, "--out", str(d), "--workers", "1")
     return d
 
 
@@ -144,7 +150,7 @@ def test_killed_worker_loses_and_duplicates_nothing(cluster, tmp_path):
     args = ["render", str(SCENE), "--frames", "16", "--spp", "4", "--seed", "3", "--set", "camera.scale=0.15",
             "--no-progress"]
     ref = tmp_path / "ref"
-    cli(*args, "--out", str(ref), "--scheduler", cluster)
+    main_here(*args, "--out", str(ref))
     d = tmp_path / "killed"
     p = subprocess.Popen([PY, "-m", "mirrorbench.cli", *args, "--out", str(d), "--scheduler", cluster], cwd=ROOT,
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
@@ -208,7 +214,7 @@ def test_killed_client_resumes_by_rerunning(reference, tmp_path):
     out = cli(*args)
     resumed = int(out.stdout.split(" resumed")[0].rsplit(" ", 1)[-1])
     assert resumed >= 3 and "wrote 40 frame(s)" in out.stdout
-    cli(*args[:args.index("--out")], "--out", str(tmp_path / "one"), "--no-progress")
+    main_here(*args[:args.index("--out")], "--out", str(tmp_path / "one"))
     assert_same_dataset(tmp_path / "one", tmp_path / "ds")
     # the first 6 frames are those of the 6-frame reference (a frame depends on (config, seed, f))
     a, b = load_dataset(reference)[1], load_dataset(tmp_path / "ds")[1]
@@ -270,8 +276,8 @@ def test_run_on_a_cluster_gives_the_same_datasets_and_tables(cluster, tmp_path):
     sequence task) give the datasets and the tables of one process (timings aside)."""
     (tmp_path / "tiny.toml").write_text(TINY_RUN)
     base = ["run", str(tmp_path / "tiny.toml"), "--no-progress"]
-    cli(*base, "--out", str(tmp_path / "o1"), "--cache", str(tmp_path / "c1"))
-    cli(*base, "--out", str(tmp_path / "o2"), "--cache", str(tmp_path / "c2"), "--scheduler", cluster)
+    main_here(*base, "--out", str(tmp_path / "o1"), "--cache", str(tmp_path / "c1"))
+    main_here(*base, "--out", str(tmp_path / "o2"), "--cache", str(tmp_path / "c2"), "--scheduler", cluster)
     c1, c2 = sorted((tmp_path / "c1").iterdir()), sorted((tmp_path / "c2").iterdir())
     assert [p.name for p in c1] == [p.name for p in c2] and len(c1) == 2
     for a, b in zip(c1, c2):
@@ -287,3 +293,17 @@ def test_run_on_a_cluster_gives_the_same_datasets_and_tables(cluster, tmp_path):
     info = json.loads((tmp_path / "o2" / "run.json").read_text())
     assert info["cluster"]["workers"] == 2 and info["cluster"]["rendered"] == 4
     assert "cluster" not in json.loads((tmp_path / "o1" / "run.json").read_text())
+
+
+def test_postprocess_callable_is_one_sequence_task(cluster, tmp_path):
+    """A user's postprocess (it may carry state) runs as one in-order task: same files as one process."""
+    s = load_scene(SCENE, ["camera.scale=0.1", "rig.distance_m=1.0"])
+    gray = lambda rgb, i: np.clip(rgb.mean(axis=2) * 255 + i, 0, 255).astype(np.uint8)  # noqa: E731
+    render_dataset(s, tmp_path / "one", frames=3, spp=2, progress=False, postprocess=gray)
+    summ = []
+    from mirrorbench.dataset.distributed import render_dataset_distributed
+
+    render_dataset_distributed(s, tmp_path / "ext", frames=3, spp=2, progress=False, postprocess=gray,
+                               scheduler=cluster, summary_out=summ)
+    assert summ[0].tasks == 1 and summ[0].rendered == 3
+    assert_same_dataset(tmp_path / "one", tmp_path / "ext")
