@@ -552,7 +552,7 @@ def run_jobs(session: ClusterSession, jobs, *, progress: bool = True, desc: str 
         exc = fut.exception() if fut.status == "error" else None
         if isinstance(exc, WorkerMismatchError):
             raise exc
-        if fut.status == "cancelled" or (isinstance(exc, KilledWorker) and not single):
+        if (fut.status == "cancelled" or isinstance(exc, KilledWorker)) and not single:
             # Dask gave up on the unit (its workers kept dying): once more, frame by frame (a
             # sequence as a whole), so that one poisonous frame cannot take its neighbours along.
             summary.retried += 1
@@ -561,7 +561,7 @@ def run_jobs(session: ClusterSession, jobs, *, progress: bool = True, desc: str 
             queue.extendleft(reversed(units))
             return
         why = (f"worker died rendering it ({writer.error_text(exc)})" if isinstance(exc, KilledWorker)
-               else writer.error_text(exc) if exc is not None else fut.status)
+               else writer.error_text(exc) if exc is not None else f"task {fut.status}")
         frames_done(ji, {}, {int(f): why for f in frames})
 
     def poll():

@@ -638,7 +638,10 @@ def render_dataset(scene, out_dir, frames=None, spp=None, seed=None, frame_poses
         Reuse an existing renderer (it must render ``scene``); default ``Renderer(scene)``.
     workers : int
         1 (default): render here, in this process. N > 1: on a local Dask cluster of N spawned
-        worker processes (:mod:`mirrorbench.dataset.distributed`; same files, byte for byte).
+        worker processes (:mod:`mirrorbench.dataset.distributed`; same files, byte for byte). A
+        script that does this must guard its entry point with ``if __name__ == "__main__":``
+        (spawned processes import the main module). Failed frames raise
+        :class:`~mirrorbench.dataset.distributed.FramesFailed` after the others are written.
     scheduler : str, optional
         Address of a running Dask scheduler to render on its workers instead.
 
