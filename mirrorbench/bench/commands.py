@@ -25,6 +25,9 @@ def register(subparsers) -> None:
     p.add_argument("--reuse-stale", action="store_true",
                    help="reuse cached datasets of the same config even if the rendering/ground-truth source "
                         "changed since (recorded in run.json)")
+    from mirrorbench.dataset.commands import add_cluster_flags
+
+    add_cluster_flags(p)
     p.set_defaults(func=_run)
 
     r = subparsers.add_parser("report", help="regenerate an experiment's report from its Parquet results",
@@ -43,13 +46,22 @@ def _run(args) -> int:
     out = Path(args.out) if args.out else Path("reports") / (exp.name + ("_clean" if args.clean else ""))
     t0 = time.perf_counter()
     run_experiment(exp, out, quick=args.quick, cache_dir=args.cache, progress=not args.no_progress,
-                   reuse_stale=args.reuse_stale, clean=args.clean)
+                   reuse_stale=args.reuse_stale, clean=args.clean, workers=args.workers,
+                   scheduler=args.scheduler)
     if exp.report == "spp_convergence":   # measurements the report shows but must not render itself
         from mirrorbench.bench.reports.spp_convergence import measure_noise_budget
 
         measure_noise_budget(exp, out, quick=args.quick, clean=args.clean)
     readme = write_report(out)
-    print(f"mirrorbench run: {exp.name} done in {time.perf_counter() - t0:.0f} s -> {readme}", file=sys.stderr)
+    cluster = ""
+    if args.workers > 1 or args.scheduler:
+        import json
+
+        c = json.loads((out / "run.json").read_text()).get("cluster")
+        cluster = (f" ({c['workers']} worker(s): {c['rendered']} frames rendered, {c['resumed']} resumed, "
+                   f"{c['retried']} retried, {c['tasks']} tasks)" if c else " (every dataset was cached)")
+    print(f"mirrorbench run: {exp.name} done in {time.perf_counter() - t0:.0f} s{cluster} -> {readme}",
+          file=sys.stderr)
     return 0
 
 
