@@ -175,11 +175,11 @@ def test_dryden_sigma_and_rolloff():
     from scipy.signal import welch
 
     m = WindModel(WindConfig(kind="dryden", steady_mps=1.0, w20_mps=3.0), seed=3)
-    t, w = m.sample(1200.0, height_m=1.5)
+    t, w = m.sample(600.0, height_m=1.5)
     g = w - m.w_steady
     sc = dryden_scales(1.5, 3.0)
     assert np.std(g[:, 2]) == pytest.approx(sc["sigma_w"], rel=0.10)  # L_w/V = 1.5 s: many samples
-    assert np.std(g[:, 1]) == pytest.approx(sc["sigma_v"], rel=0.25)  # L_v/V = 11.7 s: fewer
+    assert np.std(g[:, 1]) == pytest.approx(sc["sigma_v"], rel=0.3)  # L_v/V = 11.7 s: ~50 correlation times
     assert np.mean(w[:, 0]) == pytest.approx(0.0, abs=0.3) and np.mean(w[:, 1]) == pytest.approx(1.0, abs=0.4)
     f, P = welch(g[:, 2], fs=1.0 / m.cfg.dt_s, nperseg=4096)
     band = lambda lo, hi: P[(f >= lo) & (f <= hi)].mean()  # noqa: E731

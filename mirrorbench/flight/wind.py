@@ -131,25 +131,38 @@ class WindModel:
         self._rng = np.random.default_rng([int(seed), 0x57])
         self._t_next = -math.inf
         self._gust = np.zeros(3)
-        self._states: list[np.ndarray] | None = None
+        self._states: np.ndarray | None = None
+        self._buf, self._buf_i = None, 0
         self._cache_key = None
         self._models = None
 
     def _models_for(self, height_m: float, V: float):
+        """Block-diagonal (Ad, L, C, P0) of the three forming filters at this height and airspeed."""
+        from scipy.linalg import block_diag
+
         key = (round(max(height_m, self.cfg.min_height_m), 1), round(V, 1))
         if key != self._cache_key:
             sc = dryden_scales(key[0], self.cfg.w20_mps, self.cfg.min_height_m)
             Vk = max(key[1], self.cfg.v_min_mps)
-            out = []
+            parts = []
             for axis in ("u", "v", "w"):
                 T = sc["L_" + axis] / Vk
-                if self.cfg.kind == "gauss_markov":
-                    kind = "first"
-                else:
-                    kind = "first" if axis == "u" else "second"
-                out.append(_discretise(*_filter_ss(kind, T), sc["sigma_" + axis], self.cfg.dt_s))
-            self._models, self._cache_key = out, key
+                kind = "first" if (axis == "u" or self.cfg.kind == "gauss_markov") else "second"
+                parts.append(_discretise(*_filter_ss(kind, T), sc["sigma_" + axis], self.cfg.dt_s))
+            Ad = block_diag(*[q[0] for q in parts])
+            L = block_diag(*[q[1] for q in parts])
+            C = block_diag(*[q[2] for q in parts])
+            P0 = block_diag(*[q[3] for q in parts])
+            if self._states is not None and self._states.shape[0] != Ad.shape[0]:
+                self._states = None
+            self._models, self._cache_key = (Ad, L, C, P0), key
         return self._models
+
+    def _noise(self, n: int) -> np.ndarray:
+        if self._buf is None or self._buf_i >= len(self._buf):
+            self._buf, self._buf_i = self._rng.normal(0.0, 1.0, (1024, n)), 0
+        self._buf_i += 1
+        return self._buf[self._buf_i - 1]
 
     def velocity(self, t: float, p=None, v=None) -> np.ndarray:
         c = self.cfg
@@ -159,18 +172,12 @@ class WindModel:
             h = float(p[2]) if p is not None else 1.5
             vv = np.zeros(3) if v is None else np.asarray(v, float)
             V = max(float(np.linalg.norm(vv - self.w_steady)), c.v_min_mps)
-            models = self._models_for(h, V)
+            Ad, L, C, P0 = self._models_for(h, V)
+            n = Ad.shape[0]
             if self._states is None:  # start in the stationary distribution
-                self._states = []
-                for Ad, L, Cs, Pst in models:
-                    Ls = np.linalg.cholesky(Pst + 1e-15 * np.eye(len(Pst)))
-                    self._states.append(Ls @ self._rng.normal(0, 1, len(Pst)))
-            g = np.zeros(3)
-            for i, (Ad, L, Cs, _) in enumerate(models):
-                x = self._states[i]
-                g[i] = float((Cs @ x)[0])
-                self._states[i] = Ad @ x + L @ self._rng.normal(0, 1, len(x))
-            self._gust = self.R @ g
+                self._states = np.linalg.cholesky(P0 + 1e-15 * np.eye(n)) @ self._noise(n)
+            self._gust = self.R @ (C @ self._states)
+            self._states = Ad @ self._states + L @ self._noise(n)
             self._t_next = (t if self._t_next == -math.inf else self._t_next) + c.dt_s
             while self._t_next <= t:
                 self._t_next += c.dt_s
