@@ -22,7 +22,7 @@ def run_until_idle(d: TelloDynamics, t_max=60.0):
 def test_rc_step_is_first_order():
     d = TelloDynamics(STILL, p0=(0.0, 0.0, 1.5))
     d.set_rc(0, 50, 0, 0, t_apply=0.0)
-    K, tau = STILL.rc_gain_xy_mps * 0.5, STILL.tau_v_s
+    K, tau = STILL.gain_xy_mps * 0.5, STILL.tau_v_s
     for t in (0.1, 0.25, 0.5, 1.0, 2.5):
         d.step_to(t)
         expected = K * (1.0 - math.exp(-t / tau))
@@ -39,8 +39,9 @@ def test_rc_step_is_first_order():
 def test_right_and_up_channels_signs():
     d = TelloDynamics(STILL, p0=(0.0, 0.0, 1.5))
     d.set_rc(40, 0, 30, 0, t_apply=0.0)  # right and up
-    d.step_to(3.0)
-    assert d.v[1] < -0.35 and d.v[2] > 0.25  # right = world -y at yaw 0
+    d.step_to(4.0)
+    assert d.v[1] == pytest.approx(-0.4 * STILL.gain_xy_mps, rel=0.02)  # right = world -y at yaw 0
+    assert d.v[2] == pytest.approx(0.3 * STILL.rc_gain_z_mps, rel=0.02)
 
 
 def test_acceleration_limit_binds_in_fast_mode():

@@ -65,13 +65,14 @@ class TelloDynamicsParams:
     speed_mode: str = spec("slow", choices=("slow", "fast"),
                            doc="fast: rc 100 = 8 m/s (DJI spec maximum, tello_gazebo MAX_XY_V)")
     rc_gain_xy_mps: float = spec(
-        1.0, lo=0.05, hi=8.0,
-        doc="horizontal speed at |rc| = 100, slow mode. INFERRED (no source publishes it): the "
-            "authors' x law (rc = 0.007 x_mm, 30 above 350) reproduces Table 2's Step 1 "
-            "(16.4 s) only near 1 cm/s per rc unit; see infer_rc_gain_xy(); swept 0.7-1.5")
-    rc_gain_z_mps: float = spec(1.0, lo=0.05, hi=4.0,
-                                doc="vertical speed at |rc| = 100 (inferred as rc_gain_xy_mps: "
-                                    "assumption, same scale on every axis)")
+        0.75, lo=0.05, hi=8.0,
+        doc="horizontal speed at |rc| = 100, slow mode. INFERRED (no source publishes it): "
+            "infer_rc_gain_xy() finds the gain at which the authors' x law (rc = int(0.07 u), 30 above "
+            "u = 350, 0 below 1.1 m, rc frozen through the blind spot) needs Table 2's mean Step 1 "
+            "(16.42 s) from capture distances 3.0-4.0 m: 0.74 m/s (0.66 for 2.6-3.8 m); swept 0.5-1.5")
+    rc_gain_z_ratio: float = spec(0.5, lo=0.05, hi=4.0,
+                                  doc="vertical / horizontal rc gain: tello_gazebo's rc 100 = 4 m/s vertical "
+                                      "vs 8 m/s horizontal")
     rc_gain_yaw_dps: float = spec(90.0, lo=1.0, hi=360.0, doc="yaw rate at |rc| = 100 (assumption)")
     rc_deadband: int = spec(5, lo=0, hi=50,
                             doc="|rc| below this is 0: inferred from the authors adding +/-5 to "
@@ -132,6 +133,11 @@ class TelloDynamicsParams:
     def gain_xy_mps(self) -> float:
         """Horizontal speed at |rc| = 100 in the current speed mode."""
         return 8.0 if self.speed_mode == "fast" else self.rc_gain_xy_mps
+
+    @property
+    def rc_gain_z_mps(self) -> float:
+        """Vertical speed at |rc| = 100 (``rc_gain_z_ratio`` x the horizontal gain)."""
+        return self.rc_gain_z_ratio * self.gain_xy_mps
 
 
 @dataclass
@@ -610,11 +616,13 @@ def step1_time_s(gain_mps: float, start_m: float, top_view_far_m: float = 1.27,
     return t
 
 
-def infer_rc_gain_xy(step1_mean_s: float = 16.42, starts_m=(2.6, 3.0, 3.4, 3.8), **kw) -> float:
+def infer_rc_gain_xy(step1_mean_s: float = 16.42, starts_m=(3.0, 3.25, 3.5, 3.75, 4.0), **kw) -> float:
     """The slow-mode rc gain (m/s at rc 100) for which the authors' x law needs ``step1_mean_s``
     on average from the given capture distances (bisection on :func:`step1_time_s`). Table 2's
-    Step 1 mean is 16.42 s; the capture distances are where the 25 cm marker is in the forward
-    view at 1.5 m (from 2.6 m) up to the paper's Table 1 detection range."""
+    Step 1 mean is 16.42 s. Capture distances (assumption): the pilot flew toward the marker until
+    it was captured, i.e. near the far end of the paper's Table 1 detection range (OpenCV + CRA
+    above 40 fps up to 3.8 m, 17 fps at 4.0 m): 3.0-4.0 m. Lateral corrections (which stop the
+    forward motion) are left out, so the true gain is if anything higher."""
     lo, hi = 0.05, 8.0
     f = lambda g: float(np.mean([step1_time_s(g, s, **kw) for s in starts_m])) - step1_mean_s  # noqa: E731
     for _ in range(60):
