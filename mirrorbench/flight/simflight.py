@@ -112,6 +112,8 @@ def fly_simulation(scene, params: FlightParams, seed: int, out_dir, renderer=Non
     if extra_summary:
         summary.update(extra_summary)
     write_parquet(df, out / "flight.parquet")
+    write_toml(scene_record(scene), out / "scene.toml")
+    write_toml(params.to_dict(), out / "flight_params.toml")
     if result.traceback:
         (out / "traceback.txt").write_text(result.traceback)
     write_json(summary, out / "summary.json")
@@ -123,3 +125,33 @@ def fly_simulation(scene, params: FlightParams, seed: int, out_dir, renderer=Non
                  + f" ({summary['end_reason']})")
         plot_flight(df, out / "flight_xyz.png", title=title)
     return summary
+
+
+def _none_to_str(obj):
+    if isinstance(obj, dict):
+        return {k: _none_to_str(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_none_to_str(v) for v in obj]
+    return "none" if obj is None else obj
+
+
+def scene_record(scene) -> dict:
+    """The scene as a TOML-writable dict (None as the schema's "none"; file paths made absolute)."""
+    d = scene.to_dict()
+    for sec, key in (("floor", "texture"), ("camera", "calibration")):
+        v = d.get(sec, {}).get(key)
+        if isinstance(v, str) and v and v not in ("none", "carpet", "concrete", "grass"):
+            d[sec][key] = str(scene._resolve(v).resolve())
+    return _none_to_str(d)
+
+
+def write_toml(data: dict, path) -> None:
+    import os
+
+    import tomli_w
+
+    path = Path(path)
+    tmp = path.with_name("." + path.name + ".tmp")
+    with open(tmp, "wb") as fh:
+        tomli_w.dump(_none_to_str(data), fh)
+    os.replace(tmp, path)

@@ -192,6 +192,7 @@ class LandingStrategy:
         self._pending: list = []
         self._displace_rc = None
         self._land_tries = 0
+        self._trace_rows: list = []
 
     # ================================================================== public
     def run(self) -> FlightResult:
@@ -275,8 +276,7 @@ class LandingStrategy:
             self.last_frame_t = max(self.last_frame_t, self.now())
         pop = getattr(self.drone, "pop_trace", None)
         if pop is not None and self.log is not None:  # simulation: the motion while blocked, for the log
-            for t, tr, st in pop():
-                self._log_row(t, None, False, None, st, truth=tr)
+            self._trace_rows += [(t, tr, st, self.phase) for t, tr, st in pop()]
         self._event(f"sdk {text} -> {'TIMEOUT' if rep.timed_out else rep.text}")
         self._last_sdk = (text, "TIMEOUT" if rep.timed_out else rep.text, rep.latency_s)
         return rep
@@ -309,6 +309,13 @@ class LandingStrategy:
             self._set_phase("takeoff")
             rep = self._command("takeoff", P.takeoff_timeout_s)
             st = d.state()
+            if rep.timed_out:  # no reply: look at a fresh state before deciding (never re-send takeoff)
+                t_wait = self.now()
+                while self.now() - t_wait < P.first_state_s:
+                    d.next_frame(P.tick_timeout_s)
+                    st = d.state()
+                    if st is not None and st.h > 30:
+                        break
             if not rep.ok:
                 if rep.timed_out and st is not None and st.h > 30:
                     self._event("reply_lost:takeoff")
@@ -348,6 +355,8 @@ class LandingStrategy:
                 est = None
         if est is not None:
             self.last_est, self.last_est_t = est, t
+        phase0 = self.phase
+        truth0 = self.truth() if (self.truth is not None and self.log is not None) else None
         override = self._check_failsafes(t, st)
         ctx = ControlContext(t_s=t, dt_s=self._dt, phase=self.phase, time_in_phase_s=t - self.phase_t0, state=st,
                              est=est, last_est=self.last_est, rc_prev=self.rc_sent)
@@ -360,7 +369,13 @@ class LandingStrategy:
             rc = override
         if self.phase not in TERMINAL:
             self._send_rc(rc)
-        self._log_row(t, frame, fresh, est, st)
+        self._log_row(t, frame, fresh, est, st, truth=truth0, phase=phase0)
+        self._flush_trace()
+
+    def _flush_trace(self) -> None:
+        rows, self._trace_rows = self._trace_rows, []
+        for t, tr, st, ph in rows:
+            self._log_row(t, None, False, None, st, truth=tr, phase=ph)
 
     def _new_content(self, frame) -> bool:
         """A frozen stream can repeat the same image with new indices: compare a sparse checksum."""
@@ -681,12 +696,13 @@ class LandingStrategy:
         self.result.phase_times_s[self.phase] = self.result.phase_times_s.get(self.phase, 0.0) + (t - self.phase_t0)
         self.result.t_end_sim_s = t
         if self.log is not None:
+            self._flush_trace()
             self._log_row(t, None, False, None, self.drone.state(), final=True)
 
-    def _log_row(self, t, frame, fresh, est, st, final: bool = False, truth=None) -> None:
+    def _log_row(self, t, frame, fresh, est, st, final: bool = False, truth=None, phase=None) -> None:
         if self.log is None:
             return
-        row = {"t_sim_s": t, "phase": self.phase, "event": "; ".join(self._pending), "frame_index": -1,
+        row = {"t_sim_s": t, "phase": phase or self.phase, "event": "; ".join(self._pending), "frame_index": -1,
                "frame_age_s": math.nan, "detected": est is not None}
         self._pending = []
         if frame is not None and fresh:

@@ -1,0 +1,200 @@
+"""``mirrorbench fly`` (``--sim`` / ``--tello``, ``fly replay DIR``) and ``mirrorbench landing``.
+
+Exit codes of ``fly``: 0 landed after a nominal landing, 3 landed through a failsafe, 4 aborted
+before flying, 2 input or config error, 130 interrupted (after landing).
+
+``--tello`` is dispatched to ``mirrorbench.flight.tello_fly.fly_tello(args)`` (the SDK client);
+when that module defines ``add_fly_arguments(parser)`` it is called here so it can add its own
+options to ``fly``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from pathlib import Path
+
+TELLO_MODULE = "mirrorbench.flight.tello_fly"
+DEFAULT_SCENE = "scenes/table1_indoor.toml"
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "fly", help="fly a landing: in simulation (--sim), on a Tello (--tello), or replay a simulated flight",
+        description="Fly one autonomous landing with the paper's strategy. --sim: a simulated Tello with the "
+                    "rendered camera in the loop (lock-step simulated time). --tello: a real Tello over its SDK "
+                    "(requires a validated parameter file from `mirrorbench landing`). `fly replay DIR` "
+                    "re-renders a simulated flight's frames at full fidelity and compares the perception.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog="exit codes: 0 nominal landing, 3 landed through a failsafe, 4 aborted before flying, "
+               "2 input/config error, 130 interrupted")
+    p.add_argument("action", nargs="?", choices=["replay"], help="replay DIR: re-render a --sim flight")
+    p.add_argument("replay_dir", nargs="?", metavar="DIR", help="(replay) a `fly --sim` output directory")
+    mode = p.add_mutually_exclusive_group()
+    mode.add_argument("--sim", action="store_true", help="simulated Tello, rendered camera in the loop")
+    mode.add_argument("--tello", action="store_true", help="a real Tello over its SDK (see --params)")
+    p.add_argument("--scene", default=None, help=f"scene TOML (default {DEFAULT_SCENE})")
+    p.add_argument("--controller", default=None,
+                   help="paper (the authors' flown rules, default), paper_text (the paper's text), cascade (ours)")
+    p.add_argument("--seed", type=int, default=0, help="seed of everything random in the simulation (default 0)")
+    p.add_argument("--quick", action="store_true",
+                   help="the acceptance flight: 480x360 at 4 spp, 10 Hz, no blur, 0.2 s latency, start 2.7 m ahead, "
+                        "0.1 m to the side, 1.5 m up, no wind")
+    p.add_argument("--out", default=None, help="output directory (flight.parquet, summary.json, flight_xyz.png)")
+    p.add_argument("--params", default=None,
+                   help="flight parameter file: a validated_params.toml (required for --tello) or, for --sim, "
+                        "a TOML with [controller] [dynamics] [strategy] [fidelity] [wind] [start] tables")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a flight parameter, e.g. dynamics.rc_gain_xy_mps=1.0 (repeatable)")
+    p.add_argument("--start-distance", type=float, default=None, metavar="M", help="(sim) start: ground distance "
+                                                                                     "lens -> marker, m")
+    p.add_argument("--start-lateral", type=float, default=None, metavar="M", help="(sim) marker to the left, m")
+    p.add_argument("--start-height", type=float, default=None, metavar="M", help="(sim) lens height, m")
+    p.add_argument("--start-yaw", type=float, default=None, metavar="DEG", help="(sim) heading, deg")
+    p.add_argument("--wind", default=None, help="(sim) none, indoor, outdoor_light, outdoor_moderate")
+    p.add_argument("--frames", choices=["render", "synthetic"], default=None,
+                   help="(sim) render (Mitsuba, default) or synthetic (pasted marker, seconds)")
+    p.add_argument("--host", default="192.168.10.1", metavar="ADDRESS", help="(tello) the drone's address")
+    p.add_argument("--unvalidated", action="store_true",
+                   help="(tello) fly without a validated parameter file (prints a warning; recorded)")
+    p.add_argument("--dry-run", action="store_true", help="(tello) connect, stream and detect; no takeoff")
+    p.add_argument("--every", type=int, default=10, help="(replay) every N-th processed frame (default 10)")
+    p.add_argument("--scale", type=float, default=1.0, help="(replay) camera scale (default 1.0 = 960x720)")
+    p.add_argument("--spp", type=int, default=16, help="(replay) samples per pixel (default 16)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    try:
+        tello = importlib.import_module(TELLO_MODULE)
+    except ModuleNotFoundError as e:
+        if e.name != TELLO_MODULE:
+            raise
+        tello = None
+    if tello is not None and hasattr(tello, "add_fly_arguments"):
+        tello.add_fly_arguments(p)
+    p.set_defaults(func=_fly)
+
+    q = subparsers.add_parser(
+        "landing", help="the landing Monte Carlo: both controllers, Table 2, Figure 13, validated parameters",
+        description="Fly the landings of EXPERIMENT.toml in simulation (paired starts and seeds for every "
+                    "controller), then write runs.csv, table2.csv, errors, plots, README.md and, when the "
+                    "criteria pass, validated_params.toml. Resumable: finished landings are kept.")
+    q.add_argument("experiment", help="experiment config, e.g. experiments/landing.toml")
+    q.add_argument("--quick", action="store_true", help="the experiment's [quick] settings")
+    q.add_argument("--out", default=None, help="output directory (default reports/<experiment name>/)")
+    q.add_argument("--no-progress", action="store_true", help="no progress bar")
+    q.set_defaults(func=_landing)
+
+
+def _err(msg: str) -> int:
+    print(f"mirrorbench fly: error: {msg}", file=sys.stderr)
+    return 2
+
+
+def _fly(args) -> int:
+    if args.action == "replay":
+        if args.sim or args.tello:
+            return _err("`fly replay DIR` takes no --sim/--tello")
+        if not args.replay_dir:
+            return _err("`fly replay` needs the directory of a `fly --sim` flight")
+        return _replay(args)
+    if args.replay_dir:
+        return _err(f"unexpected argument {args.replay_dir!r}")
+    if args.tello:
+        try:
+            mod = importlib.import_module(TELLO_MODULE)
+        except ModuleNotFoundError as e:
+            if e.name != TELLO_MODULE:
+                raise
+            return _err("--tello (flying a real Tello over its SDK) is not available in this build "
+                        f"({TELLO_MODULE} is missing); use --sim")
+        return int(mod.fly_tello(args) or 0)
+    if not args.sim:
+        return _err("choose --sim (simulation), --tello (a real drone) or `fly replay DIR`")
+    if args.dry_run or args.unvalidated:
+        return _err("--dry-run and --unvalidated are for --tello")
+    if not args.out:
+        return _err("--sim needs --out DIR")
+    return _fly_sim(args)
+
+
+def resolve_scene(path: str | None):
+    """The scene to fly: ``path``, or the default indoor scene (cwd, then the source checkout)."""
+    from mirrorbench.config.scene import load_scene
+    from mirrorbench.errors import ConfigError
+
+    if path:
+        return load_scene(path)
+    for cand in (Path(DEFAULT_SCENE), Path(__file__).resolve().parents[2] / DEFAULT_SCENE):
+        if cand.is_file():
+            return load_scene(cand)
+    raise ConfigError(DEFAULT_SCENE, "(file)", DEFAULT_SCENE, "an existing scene TOML (pass --scene)")
+
+
+def sim_params(args):
+    """FlightParams for ``fly --sim``: defaults < --params < --quick < --controller/--start-*/--wind/--frames < --set."""
+    from mirrorbench.config.schema import read_toml
+    from mirrorbench.flight.params import FlightParams, flight_params_from_dict, load_validated_params
+    from mirrorbench.flight.simflight import QUICK_OVERRIDES
+
+    params = FlightParams()
+    if args.params:
+        data = read_toml(args.params)
+        if "format" in data:  # a validated file: its params (code hash not required in simulation)
+            params = load_validated_params(args.params, check_code=False).params
+        else:
+            params = flight_params_from_dict(data, args.params)
+    over: dict = {}
+    if args.quick:
+        over.update(QUICK_OVERRIDES)
+    if args.controller:
+        over["controller.name"] = args.controller
+    for key, val in (("start.distance_m", args.start_distance), ("start.lateral_m", args.start_lateral),
+                     ("start.height_m", args.start_height), ("start.yaw_deg", args.start_yaw),
+                     ("wind.preset", args.wind), ("fidelity.frames", args.frames)):
+        if val is not None:
+            over[key] = val
+    if over:
+        params = params.with_overrides(over, "command line")
+    if args.set:
+        params = params.with_overrides(args.set, "--set")
+    return params
+
+
+def _fly_sim(args) -> int:
+    from mirrorbench.flight.simflight import fly_simulation
+
+    scene = resolve_scene(args.scene)
+    params = sim_params(args)
+    out = Path(args.out)
+    print(f"mirrorbench fly: simulating a {params.controller.name} landing (seed {args.seed}, "
+          f"{params.fidelity.frames} frames {round(960 * params.fidelity.scale)}x{round(720 * params.fidelity.scale)} "
+          f"@ {params.fidelity.spp} spp, {params.fidelity.control_hz:g} Hz) -> {out}", file=sys.stderr)
+    s = fly_simulation(scene, params, args.seed, out)
+    err = s["landing_error_m"]
+    print(f"mirrorbench fly: {'landed' if s['landed'] else 'NOT landed'} ({s['end_reason']})"
+          + (f", landing error {100 * err:.1f} cm" if err is not None else "")
+          + (f", {s['duration_s']:.1f} s from the landing command" if s["duration_s"] is not None else "")
+          + f"; {s['frames']} frames in {s['wall_s']:.0f} s wall -> {out / 'summary.json'}", file=sys.stderr)
+    return int(s["exit_code"])
+
+
+def _replay(args) -> int:
+    from mirrorbench.flight.replay import replay_flight
+
+    r = replay_flight(args.replay_dir, every=args.every, scale=args.scale, spp=args.spp, progress=not args.no_progress)
+
+    def pct(x):
+        return "n/a" if x is None else f"{100 * x:.0f} %"
+
+    print(f"mirrorbench fly replay: {r['frames']} frames at scale {args.scale:g} / {args.spp} spp; the flight camera "
+          f"found {pct(r['agreement']['mirror'])} of the top-view and {pct(r['agreement']['forward'])} of the "
+          f"forward-view frames the full camera found -> {Path(args.replay_dir) / 'replay.json'}", file=sys.stderr)
+    return 0
+
+
+def _landing(args) -> int:
+    from mirrorbench.flight.montecarlo import run_landing_experiment
+
+    readme = run_landing_experiment(args.experiment, out=args.out, quick=args.quick, progress=not args.no_progress)
+    print(f"mirrorbench landing: report -> {readme}", file=sys.stderr)
+    return 0
