@@ -117,6 +117,16 @@ def test_render_flight_is_deterministic(tmp_path):
     for d in ("a", "b"):
         fly_simulation(sc, P, 4, tmp_path / d, plot=False)
     assert sha(tmp_path / "a" / "flight.parquet") == sha(tmp_path / "b" / "flight.parquet")
+    # fly replay re-renders logged frames from the logged capture poses (here tiny, for speed)
+    assert main(["fly", "replay", str(tmp_path / "a"), "--every", "4", "--scale", "0.25", "--spp", "2",
+                 "--no-progress"]) == 0
+    rep = pd.read_parquet(tmp_path / "a" / "replay.parquet")
+    flight = pd.read_parquet(tmp_path / "a" / "flight.parquet")
+    assert len(rep) == len(flight[flight["frame_index"] >= 0].iloc[::4])
+    assert set(rep["views_true"].str.split(",").explode()) <= {"forward", "mirror", ""}
+    assert "forward" in set(rep["views_true"])  # the start sees the marker in the forward view
+    r = json.loads((tmp_path / "a" / "replay.json").read_text())
+    assert set(r["agreement"]) == {"forward", "mirror"}
 
 
 @pytest.mark.render

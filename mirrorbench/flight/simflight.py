@@ -62,7 +62,7 @@ def build_stack(scene, params: FlightParams, seed: int, renderer=None, faults=No
     blind_alt = P.strategy.final_blind_alt_m or final_height_m(scene, scene.marker.side_m / 2, footprints=footprints)
     strategy = LandingStrategy(drone, perception, controller, P.strategy, log=log, footprints=footprints,
                                truth=drone.truth, gain_xy_mps=gain_xy, gain_z_mps=gain_z,
-                               final_blind_alt_m=blind_alt)
+                               final_blind_alt_m=blind_alt, marker_side_m=scene.marker.side_m)
     return drone, perception, controller, strategy, log
 
 
@@ -108,6 +108,7 @@ def fly_simulation(scene, params: FlightParams, seed: int, out_dir, renderer=Non
                      "sensor": params.fidelity.sensor, "video": params.fidelity.video,
                      "latency_s": params.fidelity.latency_s},
         "h_final_m": getattr(controller, "h_final", None),
+        "final_blind": any("final_blind" in e["text"] for e in summary["events"]),
     })
     if extra_summary:
         summary.update(extra_summary)

@@ -80,8 +80,9 @@ class StrategyParams:
                                         "rig, the lowest height at which the whole outer marker fits in the "
                                         "top view when half its side off the footprint's centre")
     blind_margin_m: float = spec(0.4, lo=0.0, hi=3.0,
-                                 doc="a forward-view loss within this of the forward view's near edge is "
-                                     "the blind spot, not a loss")
+                                 doc="a forward-view loss while the marker's near edge was within this of the "
+                                     "forward view's near edge (and the drone flying forward) is the blind spot, "
+                                     "not a loss")
     blind_timeout_factor: float = spec(2.0, lo=1.0, hi=10.0,
                                        doc="x the expected transit time at the commanded speed (covers a true rc "
                                            "gain down to half the nominal one)")
@@ -159,13 +160,14 @@ class LandingStrategy:
         transit detection and timeout); None: every loss counts as a loss.
     final_blind_alt_m : the rig's final blind altitude when ``params.final_blind_alt_m`` is 0
         (:func:`mirrorbench.flight.controllers.final_height_m` with a margin of half the marker side).
+    marker_side_m : the outer marker's side (for the blind-spot test).
     truth : callable returning the simulator's truth dict (logged; simulation only), or None.
     gain_xy_mps : the rc gain assumed for timeouts (search, fallback displacement).
     """
 
     def __init__(self, drone, perception, controller, params: StrategyParams | None = None, log=None,
                  footprints=None, truth=None, gain_xy_mps: float = 1.0, gain_z_mps: float = 1.0,
-                 final_blind_alt_m: float = 0.5):
+                 final_blind_alt_m: float = 0.5, marker_side_m: float = 0.25):
         self.drone, self.perception, self.controller = drone, perception, controller
         self.P = params or StrategyParams()
         self.log = log
@@ -173,6 +175,7 @@ class LandingStrategy:
         self.truth = truth
         self.K_xy, self.K_z = float(gain_xy_mps), float(gain_z_mps)
         self.final_blind_alt_m = self.P.final_blind_alt_m or float(final_blind_alt_m)
+        self.marker_half_m = 0.5 * float(marker_side_m)
         self.result = FlightResult()
         self.phase = "preflight"
         self.prev_phase = None
@@ -446,12 +449,14 @@ class LandingStrategy:
     def _lost_for(self, ctx) -> float:
         return ctx.t_s - self.last_est_t
 
-    def _in_blind_spot(self, est, st) -> bool:
-        if self.footprints is None or est is None or est.view != "forward":
+    def _in_blind_spot(self, est, rc) -> bool:
+        """The last forward-view estimate had the marker's near edge close to where the forward
+        view begins, and the command flies forward: the marker is (about to be) in the blind spot."""
+        if self.footprints is None or est is None or est.view != "forward" or rc[1] <= 0:
             return False
         h = float(est.p_level_m[2])
         near = self.footprints.forward_near(h)
-        return near is not None and est.p_level_m[0] < near + self.P.blind_margin_m
+        return near is not None and est.p_level_m[0] - self.marker_half_m < near + self.P.blind_margin_m
 
     def _blind_timeout(self, st) -> float:
         P = self.P
@@ -472,7 +477,7 @@ class LandingStrategy:
             return self.controller.approach(ctx)
         rc = self.controller.approach(ctx)
         if ctx.est is None:
-            if self._in_blind_spot(self.last_est, st):
+            if self._in_blind_spot(self.last_est, rc):
                 self._blind_limit = self._blind_timeout(st)
                 self._set_phase("blind_transit")
             elif self._lost_for(ctx) > self.P.target_timeout_s:
