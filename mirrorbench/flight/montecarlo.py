@@ -280,6 +280,9 @@ def _fly_job(job: dict, flights_dir: Path, pool) -> dict:
     summary = fly_simulation(scene, params, job["seed"], tmp, renderer=renderer,
                              extra_summary={"landing_id": job["id"], "group": g.name, "variant": g.variant,
                                             "environment": g.environment})
+    if summary.get("end_reason") == "interrupted":  # Ctrl-C: the drone landed; stop, keep nothing half-done
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise KeyboardInterrupt
     if final.exists():
         shutil.rmtree(final)
     os.replace(tmp, final)

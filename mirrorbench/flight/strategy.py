@@ -325,6 +325,7 @@ class LandingStrategy:
                 else:
                     return self._abort("takeoff_error:" + (rep.text or "timeout"))
             self.airborne = True
+            return  # stays in 'takeoff': the ticks climb to approach_height_m, then acquire
         elif st.bat <= P.land_battery_pct:
             self.airborne = True
             self._set_phase("acquire")
