@@ -61,6 +61,11 @@ def test_landing_report_contract_and_resume(tmp_path, capsys):
     assert main(["landing", str(exp), "--out", str(out), "--no-progress"]) == 0  # resumed: nothing to fly
     assert json.loads((out / "run.json").read_text())["landings_flown_now"] == 0
     assert (out / "runs.csv").read_text() == before
+    (out / "README.md").unlink()
+    assert main(["landing", str(exp), "--out", str(out), "--report-only"]) == 0  # from the tables alone
+    assert "## Results" in (out / "README.md").read_text()
+    assert main(["landing", str(exp), "--out", str(tmp_path / "empty"), "--report-only"]) == 2
+    assert "runs.parquet" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("extra, field", [

@@ -57,7 +57,8 @@ def test_same_seed_same_log_bytes(tmp_path):
     sc = load_scene(SCENE)
     a, b, c = tmp_path / "a", tmp_path / "b", tmp_path / "c"
     for d, seed in ((a, 5), (b, 5), (c, 6)):
-        fly_simulation(sc, quick("cascade", **{"wind.preset": "outdoor_light"}), seed, d, plot=False)
+        fly_simulation(sc, quick("cascade", **{"wind.preset": "outdoor_light", "strategy.max_flight_s": 4.0}), seed, d,
+                       plot=False)
     assert sha(a / "flight.parquet") == sha(b / "flight.parquet")
     assert sha(a / "flight.parquet") != sha(c / "flight.parquet")
 

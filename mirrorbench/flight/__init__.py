@@ -1,1 +1,17 @@
-"""Landing flight: PID, four-phase strategy, simulated and real Tello (not built yet)."""
+"""Landing flight: the paper's four-phase strategy with failsafes, two controllers, a simulated Tello
+with the rendered camera in the loop, logs, and the landing Monte Carlo.
+
+Modules (stage order: flight imports every earlier stage, nothing imports flight):
+
+- :mod:`.drone` -- the ``Drone`` protocol (what the strategy calls) and its records (Frame,
+  TelloState, Reply); :mod:`.sim` -- ``SimTello``, the lock-step simulated Tello;
+- :mod:`.dynamics` -- Tello flight model and SDK motion primitives; :mod:`.wind` -- steady + Dryden;
+- :mod:`.camera` -- the camera loop (render + sensor + H.264, or synthetic frames);
+- :mod:`.perception` -- detector + pose + mirror conversion + body frame + levelling;
+- :mod:`.controllers` -- ``paper`` (Eqs. 15-17, the authors' rules), ``paper_text``, ``cascade``;
+- :mod:`.strategy` -- the landing state machine and its failsafes;
+- :mod:`.log` -- flight.parquet, summary.json, the Figure-12 plot; :mod:`.replay` -- ``fly replay``;
+- :mod:`.params` -- FlightParams and the signed validated-parameters file (the real-flight gate);
+- :mod:`.simflight` -- one simulated landing end to end; :mod:`.montecarlo` / :mod:`.report` --
+  ``mirrorbench landing``; :mod:`.commands` -- the CLI.
+"""

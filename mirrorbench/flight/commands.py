@@ -82,6 +82,9 @@ def register(subparsers) -> None:
     q.add_argument("--quick", action="store_true", help="the experiment's [quick] settings")
     q.add_argument("--out", default=None, help="output directory (default reports/<experiment name>/)")
     q.add_argument("--no-progress", action="store_true", help="no progress bar")
+    q.add_argument("--report-only", action="store_true",
+                   help="rewrite the report in --out (default reports/<name>/) from its runs.parquet and run.json; "
+                        "fly nothing")
     q.set_defaults(func=_landing)
 
 
@@ -193,8 +196,14 @@ def _replay(args) -> int:
 
 
 def _landing(args) -> int:
-    from mirrorbench.flight.montecarlo import run_landing_experiment
+    from mirrorbench.flight.montecarlo import load_experiment, rebuild_report, run_landing_experiment
 
+    if args.report_only:
+        out = args.out or str(Path("reports") / (load_experiment(args.experiment, quick=args.quick).name
+                                                 + ("_quick" if args.quick else "")))
+        readme = rebuild_report(out, args.experiment)
+        print(f"mirrorbench landing: report rebuilt -> {readme}", file=sys.stderr)
+        return 0
     readme = run_landing_experiment(args.experiment, out=args.out, quick=args.quick, progress=not args.no_progress)
     print(f"mirrorbench landing: report -> {readme}", file=sys.stderr)
     return 0

@@ -239,9 +239,10 @@ def draw_start(ranges: dict, seed: int, index: int) -> dict:
 
 
 def _jobs(exp: LandingExperiment) -> list[dict]:
+    from mirrorbench.bench.runner import dataset_code_hash
     from mirrorbench.flight.params import code_sha256
 
-    code = code_sha256()
+    code = code_sha256() + dataset_code_hash()  # the flight/perception code and the rendering code
     jobs = []
     for g in exp.groups:
         for i in range(g.landings):
@@ -377,6 +378,42 @@ def run_landing_experiment(path, out=None, quick: bool = False, progress: bool =
     return write_landing_report(out, exp, runs, replay_rows, run_info)
 
 
+def rebuild_report(out, experiment=None) -> Path:
+    """Rewrite the report of a finished run from ``runs.parquet``, ``run.json`` and the flights'
+    replay files alone (no flying); ``experiment`` defaults to the one recorded in run.json."""
+    from mirrorbench.errors import InputError
+    from mirrorbench.flight.report import write_landing_report
+
+    out = Path(out)
+    for name in ("runs.parquet", "run.json"):
+        if not (out / name).is_file():
+            raise InputError(f"{out}: no {name} (expected the output directory of `mirrorbench landing`)")
+    info = json.loads((out / "run.json").read_text())
+    exp = load_experiment(experiment or info["experiment"], quick=bool(info.get("quick")))
+    runs = pd.read_parquet(out / "runs.parquet")
+    return write_landing_report(out, exp, runs, _replay_table(exp, runs, out / "flights"), info)
+
+
+def _replay_table(exp, runs: pd.DataFrame, flights: Path) -> pd.DataFrame:
+    rows = []
+    main = runs[(runs["group"] == "main") & (runs["frames_source"] == "render")]
+    for _, r in main.head(exp.replay.flights).iterrows():
+        f = flights / r["landing_id"] / "replay.json"
+        if f.is_file():
+            rows.append(_replay_row(r, json.loads(f.read_text())))
+    return pd.DataFrame(rows)
+
+
+def _replay_row(r, rj: dict) -> dict:
+    return {"landing_id": r["landing_id"], "controller": r["controller"], "frames": rj["frames"],
+            "agreement_forward": rj["agreement"]["forward"], "agreement_mirror": rj["agreement"]["mirror"],
+            "n_full_forward": rj["n_full_detected"]["forward"], "n_full_mirror": rj["n_full_detected"]["mirror"],
+            "median_abs_delta_forward_cm": rj["median_abs_delta_cm"]["forward"],
+            "median_abs_delta_mirror_cm": rj["median_abs_delta_cm"]["mirror"],
+            "capture_distance_flight_m": rj["capture_distance_flight_m"],
+            "capture_distance_full_m": rj["capture_distance_full_m"]}
+
+
 def _replays(exp, runs: pd.DataFrame, flights: Path, progress: bool) -> pd.DataFrame:
     from mirrorbench.flight.replay import replay_flight
 
@@ -387,14 +424,7 @@ def _replays(exp, runs: pd.DataFrame, flights: Path, progress: bool) -> pd.DataF
         if not (d / "replay.json").is_file():
             replay_flight(d, every=exp.replay.every, scale=exp.replay.scale, spp=exp.replay.spp, progress=progress,
                           max_frames=exp.replay.max_frames)
-        rj = json.loads((d / "replay.json").read_text())
-        rows.append({"landing_id": r["landing_id"], "controller": r["controller"], "frames": rj["frames"],
-                     "agreement_forward": rj["agreement"]["forward"], "agreement_mirror": rj["agreement"]["mirror"],
-                     "n_full_forward": rj["n_full_detected"]["forward"], "n_full_mirror": rj["n_full_detected"]["mirror"],
-                     "median_abs_delta_forward_cm": rj["median_abs_delta_cm"]["forward"],
-                     "median_abs_delta_mirror_cm": rj["median_abs_delta_cm"]["mirror"],
-                     "capture_distance_flight_m": rj["capture_distance_flight_m"],
-                     "capture_distance_full_m": rj["capture_distance_full_m"]})
+        rows.append(_replay_row(r, json.loads((d / "replay.json").read_text())))
     return pd.DataFrame(rows)
 
 

@@ -493,7 +493,12 @@ def _readme(out, exp, runs, main, err, t2c, pairs, sens, outdoor, replay_rows, r
                      f"(acceptance 95 %: {'met' if am.mean() >= 0.95 else 'NOT met'}).")
         af = replay_rows["agreement_forward"].dropna()
         if len(af):
-            L.append(f"- Forward view: {100 * af.mean():.0f} % (the reduced camera loses the far forward view first).")
+            nf = int(replay_rows["n_full_forward"].sum())
+            side = _start_side_px(scene, g0.start, F.scale)
+            L.append(f"- Forward view: {100 * af.mean():.0f} % of the {nf} replayed frames the full camera detected. "
+                     f"At {res} the marker at the starts spans {side[0]:.0f}-{side[1]:.0f} px (mean edge, ground truth) "
+                     f"at {F.spp} spp: the flight acquires it from a few detections and its forward estimates are coarse "
+                     "(the top view corrects them).")
         L.append("")
     if not sens.empty:
         L.append("## Sensitivity\n")
@@ -548,6 +553,18 @@ def _readme(out, exp, runs, main, err, t2c, pairs, sens, outdoor, replay_rows, r
              "`flight.parquet`, `summary.json`, `flight_xyz.png`). Rerunning the same command reuses every landing already "
              "flown and rewrites this report.")
     return "\n".join(L) + "\n"
+
+
+def _start_side_px(scene, start: dict, scale: float) -> tuple[float, float]:
+    """Mean edge length (px) of the outer marker in the forward view at the nearest / farthest start."""
+    from mirrorbench.dataset.groundtruth import frame_ground_truth
+
+    out = []
+    for d in start["distance_m"][::-1]:
+        s = scene.with_overrides({"rig.distance_m": d, "rig.height_m": start["height_m"][0], "camera.scale": scale})
+        rec = [r for r in frame_ground_truth(s, s.T_world_body()) if r["marker"] == "outer" and r["view"] == "forward"]
+        out.append(float(rec[0]["side_px"]))
+    return (min(out), max(out))
 
 
 def _ranges(start: dict) -> str:

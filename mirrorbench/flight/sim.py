@@ -172,7 +172,7 @@ class SimTello:
                 if drop:
                     self.dyn.pop_reply(math.inf)
                 elif due <= self.dyn.t + 1e-9:
-                    return self._reply(text, self.dyn.pop_reply(self.dyn.t), t0)
+                    return self._reply(text, self.dyn.pop_reply(math.inf), t0)
             if self.dyn.t >= deadline - 1e-9:
                 return self._timed_out(text, t0)
             step_end = min(deadline, next_capture)

@@ -390,11 +390,9 @@ class LandingStrategy:
         return not same
 
     def _odometry(self, t: float, st) -> None:
+        """Dead-reckoned horizontal position (nav frame, m) from the state's ground speed, for the geofence."""
         if self._odom_t is not None and st is not None and st.age_s < 1.0:
-            yaw = math.radians(st.yaw)
-            v = np.array([st.vgx, st.vgy], float) / 10.0
-            self.odom = self.odom + v * (t - self._odom_t)
-            del yaw
+            self.odom = self.odom + np.array([st.vgx, st.vgy], float) / 10.0 * (t - self._odom_t)
         self._odom_t = t
 
     def _check_failsafes(self, t: float, st):
