@@ -34,12 +34,14 @@ def check_landing(out: Path, summary: dict, tol_m: float = 0.15):
     assert np.hypot(last["true_x_m"], last["true_y_m"]) < tol_m
     assert abs(last["true_z_m"]) < 0.1
     assert summary["landing_error_m"] == pytest.approx(float(np.hypot(last["true_x_m"], last["true_y_m"])))
-    # started with the marker in the forward view and passed through the blind spot
+    # started with the marker in the forward view and passed through the blind spot: every forward-view
+    # detection precedes every top-view one, with a gap of more than a second without any detection
     first = df[df["detected"]].iloc[0]
     assert first["view"] == "forward"
     assert "blind_transit" in set(df["phase"])
-    t_blind = df.loc[df["phase"] == "blind_transit", "t_s"]
-    assert not df[(df["t_s"] > t_blind.min()) & (df["t_s"] < t_blind.max()) & df["detected"]].shape[0]
+    t_fwd = df.loc[df["detected"] & (df["view"] == "forward"), "t_s"]
+    t_top = df.loc[df["detected"] & (df["view"] == "mirror"), "t_s"]
+    assert t_fwd.max() < t_top.min() - 1.0
     return df
 
 
@@ -114,7 +116,7 @@ def test_render_flight_is_deterministic(tmp_path):
     """A short rendered flight (240x180, sensor + H.264 + blur on) twice: the same bytes."""
     sc = load_scene(SCENE)
     P = FlightParams().with_overrides({**QUICK_OVERRIDES, "fidelity.scale": 0.25, "fidelity.blur": True,
-                                       "strategy.max_flight_s": 1.5})
+                                       "strategy.max_flight_s": 5.0})
     for d in ("a", "b"):
         fly_simulation(sc, P, 4, tmp_path / d, plot=False)
     assert sha(tmp_path / "a" / "flight.parquet") == sha(tmp_path / "b" / "flight.parquet")
