@@ -59,7 +59,7 @@ def test_same_seed_same_log_bytes(tmp_path):
     sc = load_scene(SCENE)
     a, b, c = tmp_path / "a", tmp_path / "b", tmp_path / "c"
     for d, seed in ((a, 5), (b, 5), (c, 6)):
-        fly_simulation(sc, quick("cascade", **{"wind.preset": "outdoor_light", "strategy.max_flight_s": 4.0}), seed, d,
+        fly_simulation(sc, quick("cascade", **{"wind.preset": "outdoor_light", "strategy.max_flight_s": 5.0}), seed, d,
                        plot=False)
     assert sha(a / "flight.parquet") == sha(b / "flight.parquet")
     assert sha(a / "flight.parquet") != sha(c / "flight.parquet")
@@ -116,9 +116,15 @@ def test_render_flight_is_deterministic(tmp_path):
     """A short rendered flight (240x180, sensor + H.264 + blur on) twice: the same bytes."""
     sc = load_scene(SCENE)
     P = FlightParams().with_overrides({**QUICK_OVERRIDES, "fidelity.scale": 0.25, "fidelity.blur": True,
+                                       "fidelity.control_hz": 5.0,
                                        "strategy.max_flight_s": 5.0})
+    from mirrorbench.flight.camera import flight_scene
+    from mirrorbench.render.renderer import Renderer
+
+    renderer = Renderer(flight_scene(sc, P.fidelity))  # one Renderer for both flights, as the Monte Carlo does
     for d in ("a", "b"):
-        fly_simulation(sc, P, 4, tmp_path / d, plot=False)
+        fly_simulation(sc, P, 4, tmp_path / d, plot=False, renderer=renderer)
+    renderer.close()
     assert sha(tmp_path / "a" / "flight.parquet") == sha(tmp_path / "b" / "flight.parquet")
     # fly replay re-renders logged frames from the logged capture poses (here tiny, for speed)
     assert main(["fly", "replay", str(tmp_path / "a"), "--every", "4", "--scale", "0.25", "--spp", "2",
