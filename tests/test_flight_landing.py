@@ -34,7 +34,7 @@ success_rate_min = 0.5
     return p
 
 
-def test_landing_report_contract_and_resume(tmp_path, capsys):
+def test_landing_report_contract_and_resume(tmp_path, capsys, monkeypatch):
     exp = experiment(tmp_path)
     out = tmp_path / "report"
     assert main(["landing", str(exp), "--out", str(out), "--no-progress"]) == 0
@@ -66,6 +66,15 @@ def test_landing_report_contract_and_resume(tmp_path, capsys):
     assert "## Results" in (out / "README.md").read_text()
     assert main(["landing", str(exp), "--out", str(tmp_path / "empty"), "--report-only"]) == 2
     assert "runs.parquet" in capsys.readouterr().err
+    # a report rebuilt after the flight code changed keeps the code hash the landings were flown with
+    from mirrorbench.errors import ConfigError
+    from mirrorbench.flight import params as fp
+
+    monkeypatch.setattr(fp, "code_sha256", lambda: "f" * 64)
+    assert main(["landing", str(exp), "--out", str(out), "--report-only"]) == 0
+    assert "**Stale**" in (out / "README.md").read_text()
+    with pytest.raises(ConfigError, match="code_sha256"):
+        verify_validated_params(out / "validated_params.toml")
 
 
 @pytest.mark.parametrize("extra, field", [

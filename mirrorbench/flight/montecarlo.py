@@ -324,6 +324,9 @@ def run_landing_experiment(path, out=None, quick: bool = False, progress: bool =
     flights = out / "flights"
     flights.mkdir(parents=True, exist_ok=True)
     jobs = _jobs(exp)
+    from mirrorbench.flight.params import code_sha256
+
+    code_hash = code_sha256()  # the code these landings are flown with (the validated file records it)
     t0 = time.perf_counter()
     load0 = os.getloadavg()
     pool = RendererPool()
@@ -368,6 +371,7 @@ def run_landing_experiment(path, out=None, quick: bool = False, progress: bool =
                 "landings_total": len(jobs), "landings_flown_now": fresh, "wall_fly_s": t_fly, "wall_total_s": t_total,
                 "wall_per_fresh_landing_s": (sum(walls) / fresh) if fresh else None,
                 "load_average_start": load0, "load_average_end": os.getloadavg(),
+                "code_sha256": code_hash,
                 "machine": {"platform": platform.platform(), "cpus": os.cpu_count(), "python": sys.version.split()[0]},
                 "versions": _versions()}
     from mirrorbench.flight.log import write_json

@@ -146,8 +146,9 @@ def rig_record(scene) -> dict:
 
 # ----------------------------------------------------------------------------- the file
 def write_validated_params(path, params: FlightParams, *, experiment_path, scene, criteria: dict,
-                           metrics: dict, passed: bool, report_dir=None) -> Path:
-    """Write the signed validated-parameters file atomically (see the module docstring)."""
+                           metrics: dict, passed: bool, report_dir=None, code_hash: str | None = None) -> Path:
+    """Write the signed validated-parameters file atomically (see the module docstring).
+    ``code_hash``: the :func:`code_sha256` the validating landings were flown with (default: now)."""
     import tomli_w
 
     from mirrorbench import __version__
@@ -161,7 +162,7 @@ def write_validated_params(path, params: FlightParams, *, experiment_path, scene
             "report": str(report_dir or Path(path).parent),
             "created_utc": _dt.datetime.now(_dt.timezone.utc).replace(microsecond=0).isoformat(),
             "mirrorbench_version": __version__,
-            "code_sha256": code_sha256(),
+            "code_sha256": code_hash or code_sha256(),
             "criteria": criteria,
             "metrics": metrics,
         },

@@ -266,7 +266,7 @@ def write_landing_report(out: Path, exp, runs: pd.DataFrame, replay_rows: pd.Dat
     sp = plot_sensitivity(sens, out / "sensitivity.png")
     if sp is not None:
         plots["sensitivity"] = sp
-    validated = _write_validated(out, exp, scene, err, main)
+    validated = _write_validated(out, exp, scene, err, main, run_info.get("code_sha256"))
     readme = _readme(out, exp, runs, main, err, t2c, pairs, sens, outdoor, replay_rows, run_info, plots, validated, scene)
     (out / "README.md").write_text(readme)
     return out / "README.md"
@@ -316,7 +316,7 @@ def _lookup(params: dict, key: str, default):
     return node
 
 
-def _write_validated(out: Path, exp, scene, err: pd.DataFrame, main: pd.DataFrame) -> dict:
+def _write_validated(out: Path, exp, scene, err: pd.DataFrame, main: pd.DataFrame, code_hash: str | None) -> dict:
     """validated_params_<controller>.toml for each controller meeting the criteria; validated_params.toml
     = the fastest of them (removed when none passes, so a stale file never survives a failed run)."""
     from mirrorbench.flight.params import flight_params_from_dict, write_validated_params
@@ -346,7 +346,8 @@ def _write_validated(out: Path, exp, scene, err: pd.DataFrame, main: pd.DataFram
 
         params = dataclasses.replace(params, start=type(params.start)())  # the start is not a flight parameter
         p = write_validated_params(out / f"validated_params_{c}.toml", params, experiment_path=exp.source, scene=scene,
-                                   criteria=dataclasses.asdict(crit), metrics=metrics, passed=True, report_dir=out)
+                                   criteria=dataclasses.asdict(crit), metrics=metrics, passed=True, report_dir=out,
+                                   code_hash=code_hash)
         written[c] = p
     if passing:
         best = sorted(passing)[0][1]
@@ -544,6 +545,11 @@ def _readme(out, exp, runs, main, err, t2c, pairs, sens, outdoor, replay_rows, r
     if "_best" in validated["written"]:
         L.append(f"\n`validated_params.toml` = `{validated['written']['_best']}` (the fastest passing controller); "
                  "`fly --tello --params` refuses it if edited or if the flight code changed since.")
+        from mirrorbench.flight.params import code_sha256
+
+        if run_info.get("code_sha256") and run_info["code_sha256"] != code_sha256():
+            L.append("\n**Stale**: the flight code changed after these landings were flown, so the gate refuses "
+                     "these files; rerun `mirrorbench landing` to validate the current code.")
     else:
         L.append("\nNo controller passed: no `validated_params.toml` was written.")
     L.append("")
