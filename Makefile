@@ -3,8 +3,12 @@ PYTHON ?= python3
 VENV   ?= .venv
 PY      = $(VENV)/bin/python
 STAMP   = $(VENV)/.installed
+# A separate venv holding the stock djitellopy 2.5.0 client (the emulator's reference client);
+# --no-deps because its metadata pulls opencv-python (see tests/djitellopy_requirements.txt).
+DJT_VENV  ?= .venv-djitellopy
+DJT_STAMP  = $(DJT_VENV)/.installed
 
-.PHONY: setup test table1 bench doctor clean
+.PHONY: setup test table1 bench doctor clean djitellopy-venv
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -13,9 +17,16 @@ $(STAMP): pyproject.toml
 	$(PY) -m mirrorbench.render.variant --setup
 	touch $(STAMP)
 
-setup: $(STAMP)
+$(DJT_STAMP): tests/djitellopy_requirements.txt
+	$(PYTHON) -m venv $(DJT_VENV)
+	$(DJT_VENV)/bin/python -m pip install --quiet --no-deps -r tests/djitellopy_requirements.txt
+	touch $(DJT_STAMP)
 
-test: $(STAMP)
+djitellopy-venv: $(DJT_STAMP)
+
+setup: $(STAMP) $(DJT_STAMP)
+
+test: $(STAMP) $(DJT_STAMP)
 	$(PY) -m pytest -q
 
 table1: $(STAMP)
@@ -28,4 +39,4 @@ doctor: $(STAMP)
 	$(VENV)/bin/mirrorbench doctor
 
 clean:
-	rm -rf $(VENV) *.egg-info
+	rm -rf $(VENV) $(DJT_VENV) *.egg-info
