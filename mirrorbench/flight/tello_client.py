@@ -1,0 +1,348 @@
+"""Our own Tello SDK client (stdlib sockets + PyAV) behind the flight module's ``Drone`` interface.
+
+Three receive paths, each its own daemon thread, and one command channel:
+
+- **commands** go out from an ephemeral local port (the Tello answers to the sender's port, as
+  the SDK's own ``Tello3.py`` sample relies on), so nothing binds 8889 and the client can share a
+  host with an emulator. Before each command the reply queue is flushed, so a late reply is never
+  taken for the next command; replies are accepted only from the drone's address. Commands that
+  move the drone are never re-sent after a lost reply (a lost ``forward 40`` reply must not
+  become a second 40 cm move); retry-safe ones (``command``, ``streamon``, queries ...) are
+  re-sent at most ``retries`` times, and only on a timeout.
+- **state** datagrams on ``state_port`` are parsed with djitellopy's typing
+  (:func:`~mirrorbench.flight.sdk.parse_state`) and stamped with ``time.monotonic()``.
+- **video** datagrams on ``video_port`` are reassembled into access units and decoded with
+  PyAV; only the newest decoded frame is kept (a slow consumer gets fresh frames, not a backlog),
+  with its index and reception time.
+- **keepalive**: while airborne the last ``rc`` is re-sent every ``rc_keepalive_s`` when the
+  application has sent none (the drone lands by itself after 15 s without a command); once the
+  application has been silent for ``rc_stall_s`` the keepalive sends ``rc 0 0 0 0`` instead, so a
+  stalled control loop leaves the drone hovering, not drifting on its last stick.
+
+Times are ``time.monotonic()`` seconds. Ports and the bind address are configurable, so tests
+run the client against the emulator on loopback without root.
+"""
+
+from __future__ import annotations
+
+import socket
+import threading
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from mirrorbench.errors import InputError
+from mirrorbench.flight import sdk
+
+
+@dataclass
+class ClientStats:
+    """Counters of one session (reported in the flight log's summary)."""
+
+    commands: int = 0
+    replies: int = 0
+    timeouts: int = 0
+    retries: int = 0
+    stale_replies_flushed: int = 0
+    rc_sent: int = 0
+    keepalives: int = 0
+    state_datagrams: int = 0
+    video_datagrams: int = 0
+    video_frames: int = 0
+    video_decode_errors: int = 0
+    first_state_s: float | None = None
+    first_frame_s: float | None = None
+
+
+@dataclass(frozen=True)
+class RawReply:
+    """One command exchange: ``text`` ('' when it timed out), ``latency_s`` send -> reply."""
+
+    command: str
+    text: str
+    ok: bool
+    timed_out: bool
+    latency_s: float
+    attempts: int = 1
+
+
+@dataclass(frozen=True)
+class RawFrame:
+    """A decoded video frame: BGR uint8 (H, W, 3), its index in the stream (counted from 0 by
+    this client), the reception time of the datagram that completed it, and of its first one."""
+
+    image: np.ndarray
+    index: int
+    t_received_s: float
+    t_first_datagram_s: float
+
+
+@dataclass
+class _Latest:
+    cond: threading.Condition = field(default_factory=threading.Condition)
+    value: object = None
+    serial: int = 0
+
+
+def _udp(bind_ip: str, port: int, rcvbuf: int | None = None) -> socket.socket:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    if rcvbuf:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, rcvbuf)
+    s.bind((bind_ip, port))
+    return s
+
+
+class TelloLink:
+    """The SDK transport without any flight logic: commands, state, video, keepalive.
+
+    Parameters
+    ----------
+    host : the drone's address (192.168.10.1 for a real Tello; an emulator's address in tests).
+    cmd_port, state_port, video_port : the drone's command port and our state/video ports.
+    local_ip : the address our sockets bind to ("0.0.0.0": every interface).
+    retries : extra sends of a retry-safe command after a timeout (motion commands: never).
+    """
+
+    def __init__(self, host: str = sdk.TELLO_HOST, cmd_port: int = sdk.CMD_PORT,
+                 state_port: int = sdk.STATE_PORT, video_port: int = sdk.VIDEO_PORT,
+                 local_ip: str = "0.0.0.0", retries: int = 2, reply_timeout_s: float = 7.0,
+                 rc_keepalive_s: float = 0.5, rc_stall_s: float = 1.0, clock=time.monotonic):
+        self.host, self.cmd_port = host, int(cmd_port)
+        self.state_port, self.video_port = int(state_port), int(video_port)
+        self.local_ip, self.retries = local_ip, int(retries)
+        self.reply_timeout_s = float(reply_timeout_s)
+        self.rc_keepalive_s, self.rc_stall_s = float(rc_keepalive_s), float(rc_stall_s)
+        self.clock = clock
+        self.stats = ClientStats()
+        self.log: list[dict] = []  # every exchange: {t_s, event, text, ...}
+        self._cmd_lock = threading.Lock()
+        self._log_lock = threading.Lock()
+        self._state = _Latest()
+        self._frame = _Latest()
+        self._stop = threading.Event()
+        self._threads: list[threading.Thread] = []
+        self._cmd_sock = self._state_sock = self._video_sock = None
+        self._last_rc: tuple[int, int, int, int] = (0, 0, 0, 0)
+        self._last_app_rc_t = -np.inf
+        self._last_sent_t = -np.inf
+        self.keepalive_enabled = False
+        self._t_open = None
+
+    # ------------------------------------------------------------------ lifecycle
+    def open(self) -> None:
+        """Bind the sockets and start the receive and keepalive threads."""
+        if self._cmd_sock is not None:
+            return
+        try:
+            self._cmd_sock = _udp(self.local_ip, 0)
+            self._state_sock = _udp(self.local_ip, self.state_port)
+            self._video_sock = _udp(self.local_ip, self.video_port, rcvbuf=8 << 20)
+        except OSError as e:
+            self.close()
+            raise InputError(f"Tello client: cannot bind {self.local_ip} (state port {self.state_port}, "
+                             f"video port {self.video_port}): {e}") from e
+        for s in (self._cmd_sock, self._state_sock, self._video_sock):
+            s.settimeout(0.2)
+        self._t_open = self.clock()
+        for target, name in ((self._state_loop, "tello-state"), (self._video_loop, "tello-video"),
+                             (self._keepalive_loop, "tello-keepalive")):
+            t = threading.Thread(target=target, name=name, daemon=True)
+            t.start()
+            self._threads.append(t)
+
+    def close(self) -> None:
+        """Stop the threads and close the sockets (never sends anything)."""
+        self._stop.set()
+        for t in self._threads:
+            t.join(timeout=2.0)
+        self._threads.clear()
+        for s in (self._cmd_sock, self._state_sock, self._video_sock):
+            if s is not None:
+                s.close()
+        self._cmd_sock = self._state_sock = self._video_sock = None
+
+    def _record(self, event: str, text: str, **kw) -> None:
+        with self._log_lock:
+            self.log.append({"t": self.clock(), "event": event, "text": text, **kw})
+
+    # ------------------------------------------------------------------ commands
+    def _flush_replies(self) -> None:
+        s = self._cmd_sock
+        s.setblocking(False)
+        try:
+            while True:
+                try:
+                    data, addr = s.recvfrom(2048)
+                except (BlockingIOError, InterruptedError):
+                    break
+                self.stats.stale_replies_flushed += 1
+                self._record("stale_reply", data.decode("utf-8", "replace").strip(), source=addr[0])
+        finally:
+            s.settimeout(0.2)
+
+    def _send(self, text: str) -> None:
+        self._cmd_sock.sendto(text.encode("utf-8"), (self.host, self.cmd_port))
+        self._last_sent_t = self.clock()
+
+    def command(self, text: str, timeout_s: float | None = None) -> RawReply:
+        """Send one command and wait for its reply (``timeout_s``, default ``reply_timeout_s``).
+
+        Validated first (:func:`sdk.parse_command`): a command the SDK would reject is refused
+        here with :class:`~mirrorbench.flight.sdk.CommandError`, nothing is sent. A command with no
+        reply (``rc``, ``emergency``) returns at once. Only retry-safe commands are re-sent, only
+        after a timeout, at most ``retries`` times."""
+        cmd = sdk.parse_command(text)
+        if cmd.name == "rc":
+            self.rc(*cmd.args)
+            return RawReply(cmd.text, "", True, False, 0.0)
+        timeout_s = self.reply_timeout_s if timeout_s is None else float(timeout_s)
+        attempts = 1 + (self.retries if cmd.retry_safe else 0)
+        with self._cmd_lock:
+            for attempt in range(1, attempts + 1):
+                self._flush_replies()
+                t0 = self.clock()
+                self._send(cmd.text)
+                self.stats.commands += 1
+                self._record("cmd", cmd.text, attempt=attempt)
+                if not cmd.replies:
+                    return RawReply(cmd.text, "", True, False, 0.0, attempt)
+                text = self._await_reply(t0 + timeout_s)
+                lat = self.clock() - t0
+                if text is not None:
+                    self.stats.replies += 1
+                    self._record("reply", text, command=cmd.text, latency_s=lat)
+                    return RawReply(cmd.text, text, sdk.reply_is_ok(text), False, lat, attempt)
+                self.stats.timeouts += 1
+                self._record("timeout", cmd.text, latency_s=lat)
+                if attempt < attempts:
+                    self.stats.retries += 1
+            return RawReply(cmd.text, "", False, True, lat, attempts)
+
+    def _await_reply(self, deadline: float) -> str | None:
+        s = self._cmd_sock
+        while True:
+            left = deadline - self.clock()
+            if left <= 0:
+                return None
+            s.settimeout(min(0.2, max(left, 1e-3)))
+            try:
+                data, addr = s.recvfrom(2048)
+            except (TimeoutError, socket.timeout):
+                continue
+            if addr[0] != self.host:
+                self._record("foreign_reply", data.decode("utf-8", "replace"), source=addr[0])
+                continue
+            return data.decode("utf-8", "replace").strip()
+
+    def rc(self, lr: int, fb: int, ud: int, yaw: int) -> None:
+        """Send ``rc a b c d`` (clamped to +-100, no reply)."""
+        self._send_rc(tuple(int(max(-100, min(100, round(v)))) for v in (lr, fb, ud, yaw)), app=True)
+
+    def _send_rc(self, vals, app: bool) -> None:
+        text = "rc %d %d %d %d" % vals
+        self._cmd_sock.sendto(text.encode("ascii"), (self.host, self.cmd_port))
+        t = self.clock()
+        self._last_sent_t = t
+        self._last_rc = vals
+        if app:
+            self._last_app_rc_t = t
+        self.stats.rc_sent += 1
+
+    def _keepalive_loop(self) -> None:
+        while not self._stop.wait(0.05):
+            if not self.keepalive_enabled or self._cmd_sock is None:
+                continue
+            now = self.clock()
+            if now - self._last_sent_t < self.rc_keepalive_s:
+                continue
+            if not self._cmd_lock.acquire(blocking=False):
+                continue  # a command is waiting for its reply: an rc now would not help
+            try:
+                vals = self._last_rc if now - self._last_app_rc_t < self.rc_stall_s else (0, 0, 0, 0)
+                self._send_rc(vals, app=False)
+                self.stats.keepalives += 1
+            except OSError:
+                pass
+            finally:
+                self._cmd_lock.release()
+
+    # ------------------------------------------------------------------ state
+    def _state_loop(self) -> None:
+        s = self._state_sock
+        while not self._stop.is_set():
+            try:
+                data, addr = s.recvfrom(2048)
+            except (TimeoutError, socket.timeout):
+                continue
+            except OSError:
+                return
+            if addr[0] != self.host:
+                continue
+            t = self.clock()
+            fields = sdk.parse_state(data)
+            if not fields:
+                continue
+            self.stats.state_datagrams += 1
+            if self.stats.first_state_s is None:
+                self.stats.first_state_s = t - self._t_open
+            with self._state.cond:
+                self._state.value = (fields, data.decode("ascii", "replace"), t)
+                self._state.serial += 1
+                self._state.cond.notify_all()
+
+    def latest_state(self):
+        """``(fields, raw_text, received_at)`` of the newest state datagram, or None."""
+        with self._state.cond:
+            return self._state.value
+
+    def wait_state(self, timeout_s: float):
+        """Block until a state datagram arrives (or one is already there); None on timeout."""
+        with self._state.cond:
+            self._state.cond.wait_for(lambda: self._state.value is not None, timeout=timeout_s)
+            return self._state.value
+
+    # ------------------------------------------------------------------ video
+    def _video_loop(self) -> None:
+        s = self._video_sock
+        asm, dec = sdk.FrameAssembler(), None
+        index = 0
+        while not self._stop.is_set():
+            try:
+                data, addr = s.recvfrom(65536)
+            except (TimeoutError, socket.timeout):
+                continue
+            except OSError:
+                return
+            if addr[0] != self.host:
+                continue
+            t = self.clock()
+            self.stats.video_datagrams += 1
+            au = asm.feed(data, t)
+            if au is None:
+                continue
+            if dec is None:
+                dec = sdk.H264Decoder()
+            for vf in dec.decode(au[0]):
+                img = vf.to_ndarray(format="bgr24")
+                frame = RawFrame(img, index, t, au[1])
+                index += 1
+                self.stats.video_frames += 1
+                if self.stats.first_frame_s is None:
+                    self.stats.first_frame_s = t - self._t_open
+                with self._frame.cond:
+                    self._frame.value = frame
+                    self._frame.serial += 1
+                    self._frame.cond.notify_all()
+            self.stats.video_decode_errors = dec.errors
+
+    def newest_frame(self, after_index: int = -1, timeout_s: float = 0.0) -> RawFrame | None:
+        """The newest decoded frame whose index is above ``after_index``, waiting up to
+        ``timeout_s``; None if none arrived (older frames are never returned)."""
+        def fresh():
+            f = self._frame.value
+            return f is not None and f.index > after_index
+        with self._frame.cond:
+            if not fresh():
+                self._frame.cond.wait_for(fresh, timeout=max(0.0, timeout_s))
+            return self._frame.value if fresh() else None

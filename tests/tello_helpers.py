@@ -1,0 +1,97 @@
+"""Shared helpers of the Tello tests: free loopback ports, an emulator on loopback, a raw SDK
+socket (independent of our client), and the emulator's event log."""
+
+from __future__ import annotations
+
+import contextlib
+import socket
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+LOOPBACK = "127.0.0.1"
+
+
+def free_udp_ports(n: int) -> list[int]:
+    socks, ports = [], []
+    for _ in range(n):
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        s.bind((LOOPBACK, 0))
+        socks.append(s)
+        ports.append(s.getsockname()[1])
+    for s in socks:
+        s.close()
+    return ports
+
+
+def scene():
+    from mirrorbench.flight.emulator import load_scene_or_default
+
+    return load_scene_or_default(str(ROOT / "scenes" / "table1_indoor.toml"))
+
+
+@contextlib.contextmanager
+def emulator(tmp_path, faults=(), frames="synthetic", fps=10, scale=0.25, battery=87.0,
+             dynamics=None, overrides=None, **cfg_kw):
+    """A started emulator on loopback with fresh ports; yields it (``.cfg`` has the ports).
+    Stopped (and its log written to ``tmp_path/emu``) on exit."""
+    from mirrorbench.flight.emulator import EmulatorConfig, FaultPlan, TelloEmulator, build_vehicle, load_scene_or_default
+
+    cp, sp, vp = free_udp_ports(3)
+    sc = load_scene_or_default(str(ROOT / "scenes" / "table1_indoor.toml"), overrides or {})
+    cfg = EmulatorConfig(host=LOOPBACK, cmd_port=cp, state_port=sp, video_port=vp, frames=frames,
+                         fps=fps, scale=scale, battery_pct=battery, quiet=True, **cfg_kw)
+    plan = FaultPlan.parse(list(faults))
+    emu = TelloEmulator(cfg, build_vehicle(scene=sc, config=cfg, faults=plan, dynamics=dynamics), sc, plan,
+                        log_dir=tmp_path / "emu")
+    emu.start()
+    try:
+        yield emu
+    finally:
+        emu.stop()
+
+
+class RawSdk:
+    """A bare UDP SDK peer (stdlib only, independent of our client): sends commands from an
+    ephemeral port and reads replies; listens for state on the emulator's state port."""
+
+    def __init__(self, emu):
+        self.addr = (LOOPBACK, emu.cfg.cmd_port)
+        self.cmd = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.cmd.bind((LOOPBACK, 0))
+        self.state = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.state.bind((LOOPBACK, emu.cfg.state_port))
+
+    def send(self, text: str) -> None:
+        self.cmd.sendto(text.encode(), self.addr)
+
+    def ask(self, text: str, timeout: float = 3.0) -> str | None:
+        self.send(text)
+        return self.reply(timeout)
+
+    def reply(self, timeout: float) -> str | None:
+        self.cmd.settimeout(timeout)
+        try:
+            return self.cmd.recvfrom(2048)[0].decode()
+        except (TimeoutError, socket.timeout):
+            return None
+
+    def states(self, seconds: float) -> list[tuple[float, str]]:
+        out, end = [], time.monotonic() + seconds
+        while (left := end - time.monotonic()) > 0:
+            self.state.settimeout(left)
+            try:
+                out.append((time.monotonic(), self.state.recvfrom(2048)[0].decode("ascii")))
+            except (TimeoutError, socket.timeout):
+                break
+        return out
+
+    def close(self) -> None:
+        self.cmd.close()
+        self.state.close()
+
+
+def emulator_log(emu):
+    import pandas as pd
+
+    return pd.read_parquet(Path(emu.log_dir) / "emulator.parquet")
