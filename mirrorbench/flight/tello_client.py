@@ -346,3 +346,110 @@ class TelloLink:
             if not fresh():
                 self._frame.cond.wait_for(fresh, timeout=max(0.0, timeout_s))
             return self._frame.value if fresh() else None
+
+
+# --------------------------------------------------------------------------- the Drone
+class TelloClient:
+    """A real Tello (or the emulator) behind the flight module's ``Drone`` protocol.
+
+    ``command`` never re-sends (``Drone`` contract); only :meth:`connect` repeats ``command``
+    (entering SDK mode twice is harmless) up to ``connect_tries`` times. ``camera``: the
+    :class:`~mirrorbench.optics.camera.CameraModel` of the 960x720 stream (default: the Tello's).
+    """
+
+    def __init__(self, host: str = sdk.TELLO_HOST, cmd_port: int = sdk.CMD_PORT,
+                 state_port: int = sdk.STATE_PORT, video_port: int = sdk.VIDEO_PORT,
+                 local_ip: str = "0.0.0.0", camera=None, connect_tries: int = 3,
+                 rc_keepalive_s: float = 0.5, rc_stall_s: float = 1.0):
+        self.link = TelloLink(host, cmd_port, state_port, video_port, local_ip=local_ip, retries=0,
+                              rc_keepalive_s=rc_keepalive_s, rc_stall_s=rc_stall_s)
+        self.camera = camera
+        self.connect_tries = int(connect_tries)
+        self._last_index = -1
+        self.speed_mps = 0.5
+
+    # Drone protocol -----------------------------------------------------------
+    def connect(self):
+        """Enter SDK mode; starts the state stream, and sends ``port`` when the ports are not
+        the SDK's defaults. Returns the :class:`~mirrorbench.flight.drone.Reply` of ``command``."""
+        self.link.open()
+        if self.camera is None:
+            from mirrorbench.optics.camera import CameraModel
+
+            self.camera = CameraModel.tello()
+        r = None
+        for _ in range(self.connect_tries):
+            r = self.command("command", timeout_s=2.0)
+            if not r.timed_out:
+                break
+        if r.ok and (self.link.state_port, self.link.video_port) != (sdk.STATE_PORT, sdk.VIDEO_PORT):
+            self.command(f"port {self.link.state_port} {self.link.video_port}")
+        if r.ok:
+            self.link.wait_state(1.0)
+            self.link.keepalive_enabled = True
+        return r
+
+    def now(self) -> float:
+        return self.link.clock()
+
+    def next_frame(self, timeout_s: float = 1.0):
+        from mirrorbench.flight.drone import Frame
+
+        f = self.link.newest_frame(self._last_index, timeout_s)
+        if f is None:
+            return None
+        self._last_index = f.index
+        return Frame(image=f.image, index=f.index, t_received_s=f.t_received_s, camera=self.camera)
+
+    def state(self):
+        from mirrorbench.flight.drone import TelloState
+
+        s = self.link.latest_state()
+        if s is None:
+            return None
+        fields, _, t = s
+        return TelloState.from_fields(fields, received_at_s=t).with_age(self.now())
+
+    def rc(self, lr: int, fb: int, ud: int, yaw: int) -> None:
+        from mirrorbench.flight.drone import clamp_rc
+
+        self.link.rc(*(clamp_rc(v) for v in (lr, fb, ud, yaw)))
+
+    def command(self, text: str, timeout_s: float | None = None):
+        """Send one command, wait for its reply, never re-send. A command the SDK would reject
+        (out of range, malformed) is not sent: the Reply carries the drone's reply text for it
+        and the client's log says it was refused locally."""
+        from mirrorbench.flight.drone import Reply, default_timeout_s
+
+        try:
+            cmd = sdk.parse_command(text)
+        except sdk.CommandError as e:
+            self.link._record("refused", str(text), reply=e.reply, why=e.why)
+            return Reply(str(text), e.reply or sdk.ERROR, 0.0)
+        if cmd.name == "speed":
+            self.speed_mps = cmd.args[0] / 100.0
+        t = default_timeout_s(cmd.text, self.speed_mps) if timeout_s is None else timeout_s
+        r = self.link.command(cmd.text, timeout_s=t)
+        is_value = cmd.spec.kind == "read" and not r.timed_out and not r.text.lower().startswith(("error", "unknown"))
+        return Reply(cmd.text, r.text, r.latency_s, timed_out=r.timed_out, is_value=is_value)
+
+    def close(self) -> None:
+        self.link.keepalive_enabled = False
+        self.link.close()
+
+    # conveniences -------------------------------------------------------------
+    def takeoff(self):
+        return self.command("takeoff")
+
+    def land(self):
+        return self.command("land")
+
+    def stop(self):
+        return self.command("stop")
+
+    def emergency(self):
+        return self.command("emergency")
+
+    @property
+    def stats(self) -> ClientStats:
+        return self.link.stats
