@@ -16,6 +16,7 @@ COMMAND_MODULES = (
     "mirrorbench.detect.commands",    # detect
     "mirrorbench.bench.commands",     # run, report
     "mirrorbench.calib.commands",     # calibrate
+    "mirrorbench.flight.sdk_commands",  # tello-sim
 )
 
 

@@ -12,6 +12,12 @@ ROOT = Path(__file__).resolve().parents[1]
 LOOPBACK = "127.0.0.1"
 
 
+#: Quicker takeoff/landing for protocol tests (what they check does not depend on the climb time;
+#: the default dynamics fly the acceptance and client tests).
+FAST = {"takeoff_spool_s": 0.1, "takeoff_settle_s": 0.2, "takeoff_speed_mps": 1.0,
+        "land_speed_mps": 1.0, "motor_stop_s": 0.2}
+
+
 def free_udp_ports(n: int) -> list[int]:
     socks, ports = [], []
     for _ in range(n):

@@ -45,6 +45,9 @@ import numpy as np
 from mirrorbench.errors import ConfigError, InputError
 from mirrorbench.flight import sdk
 
+#: (assumption) reply to a command sent while a blocking motion runs (as the dynamics' text).
+ERR_BUSY = "error Busy"
+
 FAULT_KINDS = {
     "drop_reply": {"cmd": "*", "n": 0, "p": 0.0},
     "delay_reply": {"cmd": "*", "s": 1.0, "n": 0},
@@ -59,6 +62,9 @@ FAULT_KINDS = {
     "wind": {"preset": "outdoor_light"},
 }
 ANCHORS = ("start", "command", "takeoff", "streamon")
+#: The state string of a drone at rest on the floor (sent while the drone model loads).
+RESTING_STATE = {"pitch": 0, "roll": 0, "yaw": 0, "vgx": 0, "vgy": 0, "vgz": 0, "templ": 60, "temph": 62,
+                 "tof": 10, "h": 0, "bat": 87, "baro": 100.0, "time": 0, "agx": 0.0, "agy": 0.0, "agz": -1000.0}
 GREY_LEVEL = 128
 
 
@@ -155,9 +161,14 @@ class FaultPlan:
     @classmethod
     def from_toml(cls, path, seed: int = 0) -> "FaultPlan":
         """A TOML file of ``[[fault]]`` tables: ``kind = "drop_reply"`` plus its parameters."""
-        from mirrorbench.config.schema import read_toml
+        import tomllib
 
-        data = read_toml(path)
+        try:
+            data = tomllib.loads(Path(path).read_text())
+        except FileNotFoundError:
+            raise ConfigError(str(path), "(file)", None, "a TOML file of [[fault]] tables") from None
+        except tomllib.TOMLDecodeError as e:
+            raise ConfigError(str(path), "(syntax)", str(e), "valid TOML") from None
         out = []
         for i, t in enumerate(data.get("fault", [])):
             t = dict(t)
@@ -306,15 +317,26 @@ class EmulatorConfig:
 
 
 class TelloEmulator:
-    """The emulator. ``vehicle`` is a :class:`~mirrorbench.flight.emulator_vehicle` -style object
-    (the flight dynamics in wall-clock time); ``camera`` a camera object or None (built lazily
-    in the camera thread from ``config.frames``, so ``command`` is answered before Mitsuba is warm)."""
+    """The emulator.
 
-    def __init__(self, config: EmulatorConfig, vehicle, scene, faults: FaultPlan | None = None,
-                 log_dir=None, camera=None):
+    ``vehicle``: a :class:`DynamicsVehicle` (the flight dynamics in wall-clock time) and
+    ``scene`` its scene; or both None and ``loader() -> (scene, vehicle)``, run in a thread after
+    the command socket is up, so ``command`` is answered (and a resting state string streamed)
+    before the heavy imports finish. ``camera``: a camera object, or None to build one from
+    ``config.frames`` in the camera thread (grey frames until it is ready)."""
+
+    def __init__(self, config: EmulatorConfig, vehicle=None, scene=None, faults: FaultPlan | None = None,
+                 log_dir=None, camera=None, loader=None):
+        if (vehicle is None or scene is None) and loader is None:
+            raise InputError("TelloEmulator needs a vehicle and a scene, or a loader")
         self.cfg = config
         self.vehicle = vehicle
         self.scene = scene
+        self._loader = loader
+        self.ready = threading.Event()
+        if vehicle is not None and scene is not None:
+            self.ready.set()
+        self.load_error: str | None = None
         self.faults = faults or FaultPlan()
         self.log_dir = Path(log_dir) if log_dir else None
         self._camera = camera
@@ -352,6 +374,8 @@ class TelloEmulator:
     def _true_xyz(self) -> tuple[float, float, float]:
         from mirrorbench.transforms import inv_T
 
+        if not self.ready.is_set():
+            return float("nan"), float("nan"), float("nan")
         if self._marker_inv is None:
             self._marker_inv = inv_T(self.scene.T_world_marker())
         T = self._marker_inv @ self.vehicle.T_world_body()
@@ -362,7 +386,8 @@ class TelloEmulator:
             x, y, z = self._true_xyz()
             self._rows.append({"t_wall_s": time.time(), "t_sim_s": self.now(), "event": event,
                                "text": str(text), "true_x_m": x, "true_y_m": y, "true_z_m": z,
-                               "mode": str(self.vehicle.mode), "bat": float(self.vehicle.battery_pct)})
+                               "mode": str(self.vehicle.mode) if self.ready.is_set() else "booting",
+                               "bat": float(self.vehicle.battery_pct) if self.ready.is_set() else float(self.cfg.battery_pct)})
 
     def _fault_note(self, f: Fault, what: str) -> None:
         self.log("fault", f"{f.kind} {what} ({f.spec or f.kind})")
@@ -384,13 +409,34 @@ class TelloEmulator:
         self.log("note", f"listening on {self.cfg.host}:{self.cfg.cmd_port}")
         self._say(f"listening on {self.cfg.host}:{self.cfg.cmd_port} "
                   f"(state -> client:{self.state_port}, video -> client:{self.video_port})")
-        for fn, name in ((self._command_loop, "cmd"), (self._physics_loop, "physics"),
+        for fn, name in ((self._command_loop, "cmd"), (self._load, "load"), (self._physics_loop, "physics"),
                          (self._state_loop, "state"), (self._camera_loop, "camera"),
                          (self._video_loop, "video")):
             t = threading.Thread(target=fn, name=f"tello-sim-{name}", daemon=True)
             t.start()
             self._threads.append(t)
         return self
+
+    def _load(self) -> None:
+        if self.ready.is_set():
+            return
+        try:
+            t0 = time.monotonic()
+            self.scene, self.vehicle = self._loader()
+            self.ready.set()
+            self.log("note", f"drone model ready ({time.monotonic() - t0:.1f} s)")
+        except Exception as e:  # noqa: BLE001 - say why, keep answering 'command'
+            self.load_error = f"{type(e).__name__}: {e}"
+            self._say(f"cannot build the simulated drone: {self.load_error}")
+            self.log("note", f"load failed: {self.load_error}")
+
+    def wait_ready(self, timeout_s: float = 30.0) -> bool:
+        """Block until the drone model is built (True) or ``timeout_s`` passes / loading failed."""
+        end = time.monotonic() + timeout_s
+        while not self.ready.wait(0.05):
+            if self.load_error is not None or time.monotonic() > end or self._stop.is_set():
+                return False
+        return True
 
     def serve_forever(self) -> None:
         """Block until :meth:`stop` (or SIGINT/SIGTERM in the CLI)."""
@@ -471,8 +517,23 @@ class TelloEmulator:
                 self._say(f"internal error on {data!r}: {type(e).__name__}: {e}")
 
     def _handle(self, data: bytes, addr) -> None:
-        t = self.now()
         text = data.decode("utf-8", "replace").strip()
+        if not self.ready.is_set():
+            if text == "command":  # SDK mode needs no drone model yet
+                if self.client_ip != addr[0]:
+                    self._say(f"client {addr[0]} (replies to port {addr[1]})")
+                self.client_ip, self._client_port = addr[0], addr[1]
+                self.stats["commands"] += 1
+                self.anchors.setdefault("command", self.now())
+                self.log("cmd", text)
+                self._reply(sdk.OK, text)
+                return
+            if not self.wait_ready(10.0):
+                if addr[0] == self.client_ip and not text.startswith("rc"):
+                    self._client_port = addr[1]
+                    self._reply(sdk.ERROR, text)
+                return
+        t = self.now()
         with self._lock:
             try:
                 cmd = sdk.parse_command(data)
@@ -510,28 +571,21 @@ class TelloEmulator:
             reply = self._execute(cmd, t)
             if reply is not None:
                 self._finish(cmd, reply, action)
-            else:
+            elif self._busy_cmd is cmd:
                 self._busy_action = action  # replied by the physics thread on completion
 
     def _execute(self, cmd: sdk.Command, t: float) -> str | None:
         """Run one parsed command; returns its reply, or None when a motion primitive started
-        (its reply comes on completion)."""
+        (its reply comes on completion) or the command gets no reply (``emergency``)."""
         v = self.vehicle
         n = cmd.name
-        if n == "emergency":
+        if n in ("stop", "emergency") and self._busy_cmd is not None:
+            self.log("note", f"{n} aborts {self._busy_cmd.text!r}")
             self._busy_cmd = None
-            v.emergency()
-            return None if not cmd.replies else sdk.OK
-        if n == "stop":
-            if self._busy_cmd is not None:
-                self.log("note", f"stop aborts {self._busy_cmd.text!r}")
-                self._busy_cmd = None
-            v.stop()
-            return sdk.OK
-        if self._busy_cmd is not None:
-            return sdk.ERROR  # (assumption) busy with a blocking motion
-        if n == "command" or n in ("keepalive", "mon", "moff", "mdirection", "setfps", "setbitrate",
-                                   "setresolution", "downvision", "wifi", "ap", "motoron", "motoroff"):
+        if self._busy_cmd is not None and n not in ("stop", "emergency"):
+            return ERR_BUSY  # (assumption) a blocking motion is running
+        if n in ("command", "keepalive", "mon", "moff", "mdirection", "setfps", "setbitrate",
+                 "setresolution", "downvision", "wifi", "ap"):
             return sdk.OK
         if n == "streamon":
             if not self.streaming:
@@ -546,35 +600,34 @@ class TelloEmulator:
             self.state_port, self.video_port = cmd.args
             self.log("note", f"ports: state {self.state_port}, video {self.video_port}")
             return sdk.OK
-        if n == "speed":
-            v.set_speed(cmd.args[0] / 100.0)
-            return sdk.OK
         if cmd.spec.kind == "read":
             return sdk.format_read_reply(n, v.sdk_fields(t), {"speed_cmps": v.speed_mps * 100.0})
-        if cmd.is_motion:
-            if n not in ("takeoff", "land") and self.faults.in_window("vps_error", self.anchors, t):
-                f = self.faults.in_window("vps_error", self.anchors, t)
+        if cmd.is_motion and n not in ("takeoff", "land"):
+            f = self.faults.in_window("vps_error", self.anchors, t)
+            if f is not None:
                 self._fault_note(f, f"answers {cmd.text!r} with {sdk.ERROR_NO_VALID_IMU!r}")
                 return sdk.ERROR_NO_VALID_IMU
-            reply = v.begin(cmd, t)
-            if reply is None:
-                self._busy_cmd = cmd
-            return reply
         if n == "reboot":
             return None
-        return sdk.unknown_command_reply(cmd.text)
+        reply, blocking = v.command(cmd, t)
+        if blocking:
+            self._busy_cmd = cmd
+            return None
+        return reply
 
     def _physics_loop(self) -> None:
+        if not self.wait_ready(120.0):
+            return
         dt_nom = 1.0 / self.cfg.physics_hz
-        last = self.now()
         mode = None
         while not self._stop.is_set():
             time.sleep(dt_nom)
             t = self.now()
             with self._lock:
-                dt = min(t - last, 0.25)
-                last = t
-                done = self.vehicle.step(dt, t, self._wind_active(t))
+                done = self.vehicle.step(t)
+                for text in self.vehicle.pop_events():
+                    self.log("note", text)
+                    self._say(text)
                 if done is not None and self._busy_cmd is not None:
                     cmd, action = self._busy_cmd, getattr(self, "_busy_action", None)
                     self._busy_cmd = None
@@ -589,9 +642,6 @@ class TelloEmulator:
                 for _, text, cmdtext, _ in due:
                     self._reply(text, cmdtext)
                 self._check_fault_windows(t)
-
-    def _wind_active(self, t: float) -> bool:
-        return bool(self.faults.of("wind"))
 
     def _check_fault_windows(self, t: float) -> None:
         for i, f in enumerate(self.faults.faults):
@@ -617,8 +667,11 @@ class TelloEmulator:
                 continue
             if self.faults.in_window("stop_state", self.anchors, t):
                 continue
-            with self._lock:
-                text = sdk.format_state(self.vehicle.sdk_fields(t))
+            if self.ready.is_set():
+                with self._lock:
+                    text = sdk.format_state(self.vehicle.sdk_fields(t))
+            else:  # resting on the floor while the model loads
+                text = sdk.format_state(dict(RESTING_STATE, bat=self.cfg.battery_pct))
             try:
                 self._out.sendto(text.encode("ascii"), (self.client_ip, self.state_port))
                 self.stats["state_sent"] += 1
@@ -636,6 +689,8 @@ class TelloEmulator:
         return self._camera
 
     def _camera_loop(self) -> None:
+        if not self.wait_ready(120.0):
+            return
         try:
             cam = self._make_camera()
         except Exception as e:  # noqa: BLE001 - keep serving commands, stream grey
@@ -736,3 +791,124 @@ def load_scene_or_default(path=None, overrides=None):
             raise InputError(f"no --scene given and no {DEFAULT_SCENE} here or in the checkout")
     sc = load_scene(path)
     return sc.with_overrides(dict(overrides)) if overrides else sc
+
+
+# --------------------------------------------------------------------------- the vehicle
+class DynamicsVehicle:
+    """The flight module's :class:`~mirrorbench.flight.dynamics.TelloDynamics` driven in
+    wall-clock time (``step(t)`` integrates up to emulator time ``t``), plus what the state
+    string reports: attitude as the Tello's IMU prints it (integer degrees with noise and yaw drift,
+    :class:`~mirrorbench.calib.imu.TelloImuModel`), ``h`` above the take-off point and ``tof`` above
+    the floor (cm), ``vg*`` in the nav frame (dm/s; x forward at power-on, y right, z down),
+    ``ag*`` the body-frame specific force (0.001 g; ``agz`` about -1000 at rest)."""
+
+    def __init__(self, dyn, T_world_nav_level: np.ndarray, imu=None, seed: int = 0):
+        from mirrorbench.calib.imu import TelloImuModel
+
+        self.dyn = dyn
+        self.imu = imu or TelloImuModel()
+        self._R_nav_world = np.asarray(T_world_nav_level, float)[:3, :3].T
+        self._rng = np.random.default_rng([int(seed), 0x1B])
+        self._att = (0, 0, 0)
+        self._att_t = -np.inf
+        self._ev = 0
+
+    # what the emulator reads
+    @property
+    def mode(self) -> str:
+        return self.dyn.mode
+
+    @property
+    def battery_pct(self) -> float:
+        return self.dyn.battery_pct
+
+    @property
+    def speed_mps(self) -> float:
+        return self.dyn.speed_setting_mps
+
+    def T_world_body(self) -> np.ndarray:
+        return self.dyn.T_world_body()
+
+    # what the emulator drives
+    def note_command(self, t: float) -> None:
+        self.step(t)
+        self.dyn.last_cmd_t = self.dyn.t
+
+    def set_rc(self, lr, fb, ud, yaw) -> None:
+        self.dyn.set_rc(lr, fb, ud, yaw)
+
+    def command(self, cmd: sdk.Command, t: float):
+        """``(reply, blocking)`` of a motion/setting command (see ``TelloDynamics.command``)."""
+        self.step(t)
+        return self.dyn.command(cmd.text)
+
+    def step(self, t: float) -> str | None:
+        """Integrate to ``t``; the reply of a blocking command that finished, if any."""
+        if t > self.dyn.t:
+            self.dyn.step_to(t)
+        return self.dyn.pop_reply(t)
+
+    def pop_events(self) -> list[str]:
+        ev = self.dyn.events[self._ev:]
+        self._ev = len(self.dyn.events)
+        return [text for _, text in ev]
+
+    def sdk_fields(self, t: float) -> dict:
+        from mirrorbench.calib.imu import R_to_euler
+
+        d = self.dyn
+        if t - self._att_t >= 1.0 / self.imu.rate_hz - 1e-9 or not np.isfinite(self._att_t):
+            e = np.array(R_to_euler(self._R_nav_world @ d.R_world_body()), float)  # roll, pitch, yaw
+            e = e + np.asarray(self.imu.bias_deg, float)
+            e[2] += self.imu.yaw_drift_deg_per_min * t / 60.0
+            e = e + self._rng.normal(0.0, self.imu.noise_deg, 3)
+            e[2] = (e[2] + 180.0) % 360.0 - 180.0
+            self._att, self._att_t = tuple(int(round(x)) for x in e), t
+        roll, pitch, yaw = self._att
+        v_nav = self._R_nav_world @ d.v
+        f = d.specific_force_body() / 9.80665 * 1000.0
+        z = float(d.p[2])
+        return {"pitch": pitch, "roll": roll, "yaw": yaw,
+                "vgx": 10.0 * v_nav[0], "vgy": 10.0 * v_nav[1], "vgz": 10.0 * v_nav[2],
+                "templ": 60 + int(d.motor_time_s // 120), "temph": 62 + int(d.motor_time_s // 120),
+                "tof": max(10.0, 100.0 * z), "h": 100.0 * (z - d.z_takeoff) if d.airborne else 0,
+                "bat": int(d.battery_pct), "baro": 100.0 + z, "time": int(d.motor_time_s),
+                "agx": f[0], "agy": f[1], "agz": f[2]}
+
+
+def default_auto_land_s() -> float:
+    """The no-command auto-land delay the emulator's dynamics use by default (s)."""
+    from mirrorbench.flight.dynamics import TelloDynamicsParams
+
+    return float(TelloDynamicsParams().auto_land_no_cmd_s)
+
+
+def build_vehicle(scene, config: EmulatorConfig, faults: FaultPlan | None = None, dynamics=None):
+    """The emulator's drone: landed at the scene's rig pose (x, y, heading), the flight module's
+    dynamics with ``dynamics`` overrides ({field: value} or TelloDynamicsParams), the battery
+    from ``config`` or a ``battery`` fault (``drain_x`` shortens ``battery_flight_s``), and the
+    wind of a ``wind`` fault."""
+    from mirrorbench.config.schema import build
+    from mirrorbench.flight.dynamics import TelloDynamics, TelloDynamicsParams
+    from mirrorbench.flight.wind import WindConfig, WindModel
+
+    faults = faults or FaultPlan()
+    if isinstance(dynamics, TelloDynamicsParams):
+        params = dynamics
+    else:
+        params = build(TelloDynamicsParams, dict(dynamics or {}), "emulator dynamics")
+    battery = float(config.battery_pct)
+    for f in faults.of("battery"):
+        battery = float(f.params["start_pct"])
+        params = dataclasses.replace(params, battery_flight_s=params.battery_flight_s / max(f.params["drain_x"], 1e-6))
+    params = dataclasses.replace(params, battery_start_pct=battery)
+    wind = None
+    for f in faults.of("wind"):
+        wind = WindModel(WindConfig(preset=str(f.params["preset"])), seed=config.seed)
+    T0 = scene.T_world_body()
+    yaw0 = float(np.arctan2(T0[1, 0], T0[0, 0]))
+    dyn = TelloDynamics(params, p0=T0[:3, 3], yaw0_rad=yaw0, airborne=False, wind=wind, seed=config.seed)
+    from mirrorbench.transforms import make_T, rot_z
+
+    T_world_nav = make_T(rot_z(yaw0) @ np.diag([1.0, -1.0, -1.0]), np.zeros(3))
+    return DynamicsVehicle(dyn, T_world_nav, seed=config.seed)

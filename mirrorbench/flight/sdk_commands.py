@@ -60,25 +60,37 @@ def _check_args(args) -> None:
 
 
 def build_emulator(args):
-    """An unstarted :class:`~mirrorbench.flight.emulator.TelloEmulator` from the CLI arguments."""
-    from mirrorbench.flight.emulator import EmulatorConfig, FaultPlan, TelloEmulator, build_vehicle, load_scene_or_default
+    """An unstarted :class:`~mirrorbench.flight.emulator.TelloEmulator` from the CLI arguments.
+
+    Only the fault specs and the scene path are checked here; the scene, the dynamics and the
+    camera are built after the command socket is up (``command`` answered within 2 s)."""
+    from pathlib import Path
+
+    from mirrorbench.flight.emulator import EmulatorConfig, FaultPlan, TelloEmulator
 
     _check_args(args)
     plan = FaultPlan.parse(args.fault, seed=args.seed)
     if args.faults:
         plan.faults += FaultPlan.from_toml(args.faults).faults
+    if args.scene is not None and not Path(args.scene).is_file():
+        raise InputError(f"--scene {args.scene}: no such file")
     overrides = {}
     for opt, key in (("start_distance", "rig.distance_m"), ("start_lateral", "rig.lateral_m"),
                      ("start_yaw", "rig.yaw_deg")):
         if getattr(args, opt) is not None:
             overrides[key] = getattr(args, opt)
-    scene = load_scene_or_default(args.scene, overrides)
     cfg = EmulatorConfig(host=args.host, cmd_port=args.cmd_port, state_port=args.state_port,
                          video_port=args.video_port, frames=args.frames, scale=args.scale, spp=args.spp,
                          fps=args.fps, bitrate_bps=int(args.bitrate), battery_pct=args.battery,
                          seed=args.seed, quiet=args.quiet)
-    vehicle = build_vehicle(scene, cfg, plan)
-    return TelloEmulator(cfg, vehicle, scene, plan, log_dir=args.log)
+
+    def loader():
+        from mirrorbench.flight.emulator import build_vehicle, load_scene_or_default
+
+        scene = load_scene_or_default(args.scene, overrides)
+        return scene, build_vehicle(scene, cfg, plan)
+
+    return TelloEmulator(cfg, faults=plan, log_dir=args.log, loader=loader)
 
 
 def _tello_sim(args) -> int:
