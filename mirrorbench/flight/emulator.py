@@ -314,6 +314,8 @@ class EmulatorConfig:
     battery_pct: float = 87.0
     seed: int = 0
     quiet: bool = False
+    #: start hovering at the scene's rig pose (lens at rig.height_m) instead of landed below it
+    start_airborne: bool = False
 
 
 class TelloEmulator:
@@ -884,7 +886,8 @@ def default_auto_land_s() -> float:
 
 
 def build_vehicle(scene, config: EmulatorConfig, faults: FaultPlan | None = None, dynamics=None):
-    """The emulator's drone: landed at the scene's rig pose (x, y, heading), the flight module's
+    """The emulator's drone: landed at the scene's rig pose (x, y, heading; or hovering at it with
+    ``config.start_airborne``), the flight module's
     dynamics with ``dynamics`` overrides ({field: value} or TelloDynamicsParams), the battery
     from ``config`` or a ``battery`` fault (``drain_x`` shortens ``battery_flight_s``), and the
     wind of a ``wind`` fault."""
@@ -907,7 +910,8 @@ def build_vehicle(scene, config: EmulatorConfig, faults: FaultPlan | None = None
         wind = WindModel(WindConfig(preset=str(f.params["preset"])), seed=config.seed)
     T0 = scene.T_world_body()
     yaw0 = float(np.arctan2(T0[1, 0], T0[0, 0]))
-    dyn = TelloDynamics(params, p0=T0[:3, 3], yaw0_rad=yaw0, airborne=False, wind=wind, seed=config.seed)
+    dyn = TelloDynamics(params, p0=T0[:3, 3], yaw0_rad=yaw0, airborne=bool(config.start_airborne), wind=wind,
+                        seed=config.seed)
     from mirrorbench.transforms import make_T, rot_z
 
     T_world_nav = make_T(rot_z(yaw0) @ np.diag([1.0, -1.0, -1.0]), np.zeros(3))

@@ -39,6 +39,8 @@ def register(subparsers) -> None:
     p.add_argument("--start-distance", type=float, default=None, help="m behind the marker (rig.distance_m)")
     p.add_argument("--start-lateral", type=float, default=None, help="m to the side (rig.lateral_m)")
     p.add_argument("--start-yaw", type=float, default=None, help="deg (rig.yaw_deg)")
+    p.add_argument("--start-height", type=float, default=None,
+                   help="start HOVERING with the lens this high, m (rig.height_m); default: landed")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--quiet", action="store_true", help="no status lines on stderr")
     p.set_defaults(func=_tello_sim)
@@ -55,6 +57,8 @@ def _check_args(args) -> None:
         raise InputError(f"--fps {args.fps}: allowed 1-60")
     if args.spp < 1:
         raise InputError(f"--spp {args.spp}: allowed >= 1")
+    if args.start_height is not None and not 0.2 <= args.start_height <= 10:
+        raise InputError(f"--start-height {args.start_height}: allowed 0.2-10 m")
     if not 0 <= args.battery <= 100:
         raise InputError(f"--battery {args.battery}: allowed 0-100")
 
@@ -76,13 +80,13 @@ def build_emulator(args):
         raise InputError(f"--scene {args.scene}: no such file")
     overrides = {}
     for opt, key in (("start_distance", "rig.distance_m"), ("start_lateral", "rig.lateral_m"),
-                     ("start_yaw", "rig.yaw_deg")):
+                     ("start_yaw", "rig.yaw_deg"), ("start_height", "rig.height_m")):
         if getattr(args, opt) is not None:
             overrides[key] = getattr(args, opt)
     cfg = EmulatorConfig(host=args.host, cmd_port=args.cmd_port, state_port=args.state_port,
                          video_port=args.video_port, frames=args.frames, scale=args.scale, spp=args.spp,
                          fps=args.fps, bitrate_bps=int(args.bitrate), battery_pct=args.battery,
-                         seed=args.seed, quiet=args.quiet)
+                         seed=args.seed, quiet=args.quiet, start_airborne=args.start_height is not None)
 
     def loader():
         from mirrorbench.flight.emulator import build_vehicle, load_scene_or_default
