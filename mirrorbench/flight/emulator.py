@@ -17,7 +17,9 @@ Threads (all daemons; :meth:`TelloEmulator.stop` joins them):
 
 Faults (:class:`FaultPlan`, ``--fault NAME[:k=v,...]``): ``drop_reply``, ``delay_reply``,
 ``error_reply``, ``freeze_video``, ``stop_video``, ``drop_video_packets``, ``stop_state``,
-``battery``, ``vps_error``, ``occlude_marker``, ``wind``. Times ``at_s``/``for_s`` count from the
+``battery``, ``vps_error``, ``occlude_marker``, ``wind``. ``freeze_video`` re-sends one frame (the
+image at the freeze, as one self-contained IDR access unit) so every decoded frame is identical;
+``stop_video`` sends nothing. Times ``at_s``/``for_s`` count from the
 ``from`` event (``takeoff``: the takeoff's completion, the default; ``start``; ``command``;
 ``streamon``). Every activation is logged.
 
@@ -733,7 +735,6 @@ class TelloEmulator:
         period = 1.0 / self.cfg.fps
         grey = np.full((sdk.STREAM_HEIGHT, sdk.STREAM_WIDTH, 3), GREY_LEVEL, np.uint8)
         enc, frozen, nxt = None, None, time.monotonic()
-        was = {}
         while not self._stop.is_set():
             nxt += period
             delay = nxt - time.monotonic()
@@ -754,12 +755,15 @@ class TelloEmulator:
             with self._lock:
                 rgb = self._latest_rgb if self._latest_rgb is not None else grey
             if self.faults.in_window("freeze_video", self.anchors, t):
-                frozen = rgb if frozen is None else frozen
-                rgb = frozen
+                if frozen is None:  # the frame at the freeze, as a self-contained IDR access unit
+                    frozen = sdk.packetize(sdk.AnnexBEncoder(sdk.STREAM_WIDTH, sdk.STREAM_HEIGHT, self.cfg.fps,
+                                                             self.cfg.bitrate_bps).encode(rgb))
+                dgs = frozen
             else:
-                frozen = None
-            nals = enc.encode(rgb)
-            dgs = sdk.packetize(nals)
+                if frozen is not None:  # resume with an IDR: the decoder last saw the frozen one
+                    frozen = None
+                    enc = sdk.AnnexBEncoder(sdk.STREAM_WIDTH, sdk.STREAM_HEIGHT, self.cfg.fps, self.cfg.bitrate_bps)
+                dgs = sdk.packetize(enc.encode(rgb))
             sent = 0
             for d in dgs:
                 if self.faults.drop_packet():

@@ -352,6 +352,9 @@ class TelloLink:
 class TelloClient:
     """A real Tello (or the emulator) behind the flight module's ``Drone`` protocol.
 
+    Its clock (:meth:`now`, and every frame / state / reply time) is ``time.monotonic()`` counted
+    from the client's creation, so a flight's times start near 0 as in simulation.
+
     ``command`` never re-sends (``Drone`` contract); only :meth:`connect` repeats ``command``
     (entering SDK mode twice is harmless) up to ``connect_tries`` times. ``camera``: the
     :class:`~mirrorbench.optics.camera.CameraModel` of the 960x720 stream (default: the Tello's).
@@ -361,8 +364,10 @@ class TelloClient:
                  state_port: int = sdk.STATE_PORT, video_port: int = sdk.VIDEO_PORT,
                  local_ip: str = "0.0.0.0", camera=None, connect_tries: int = 3,
                  rc_keepalive_s: float = 0.5, rc_stall_s: float = 1.0):
+        t_origin = time.monotonic()
         self.link = TelloLink(host, cmd_port, state_port, video_port, local_ip=local_ip, retries=0,
-                              rc_keepalive_s=rc_keepalive_s, rc_stall_s=rc_stall_s)
+                              rc_keepalive_s=rc_keepalive_s, rc_stall_s=rc_stall_s,
+                              clock=lambda: time.monotonic() - t_origin)
         self.camera = camera
         self.connect_tries = int(connect_tries)
         self._last_index = -1
