@@ -1,0 +1,238 @@
+"""`fly --tello` over the network path: the emulator on loopback, our SDK client, the landing
+strategy of the simulation. The validated-parameter gate; a dry run that never takes off; a full
+landing through the emulator; and the fault tests, each ending on the ground (or aborted before
+flying) with the log saying why and nothing raised past the strategy."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import threading
+
+import numpy as np
+import pandas as pd
+import pytest
+from tello_helpers import FAST, LOOPBACK, ROOT, emulator, emulator_log
+
+from mirrorbench.errors import ConfigError
+from mirrorbench.flight.tello_fly import fly_tello, gate
+
+SCENE = ROOT / "scenes" / "table1_indoor.toml"
+#: Where the marker is in the forward view at 1.5 m (as `fly --sim --quick`).
+FORWARD_START = {"rig.distance_m": 2.7, "rig.lateral_m": 0.1}
+
+
+def _scene(overrides=None):
+    from mirrorbench.flight.emulator import load_scene_or_default
+
+    return load_scene_or_default(str(SCENE), overrides or {})
+
+
+def write_params(path, overrides=None, passed=True, scene=None):
+    """A validated parameter file as `mirrorbench landing` writes it (its own writer)."""
+    from mirrorbench.flight.params import FlightParams, write_validated_params
+
+    params = FlightParams()
+    if overrides:
+        params = params.with_overrides(overrides)
+    exp = path.parent / "landing.toml"
+    exp.write_text("name = 'test'\n")
+    write_validated_params(path, params, experiment_path=exp, scene=scene or _scene(), passed=passed,
+                           criteria={"success_rate_min": 0.9}, metrics={"n": 10, "success_rate": 1.0})
+    return path
+
+
+def _args(emu, params, out, **kw):
+    a = dict(host=LOOPBACK, params=str(params), unvalidated=False, dry_run=False, out=str(out), scene=str(SCENE),
+             controller=None, seed=0, cmd_port=emu.cfg.cmd_port, state_port=emu.cfg.state_port,
+             video_port=emu.cfg.video_port, local_ip=LOOPBACK)
+    a.update(kw)
+    return argparse.Namespace(**a)
+
+
+def _summary(out):
+    return json.loads((out / "summary.json").read_text())
+
+
+def _events(summary):
+    return [e["text"] for e in summary["events"]]
+
+
+def _check_log(out):
+    df = pd.read_parquet(out / "flight.parquet")
+    assert {"t_s", "phase", "event", "sdk_cmd", "state_h_cm"} <= set(df.columns)
+    assert not any(c.startswith("true_") for c in df.columns)  # a real flight has no truth
+    return df
+
+
+# --------------------------------------------------------------------------- the gate
+def test_gate_accepts_a_validated_file_and_refuses_edited_foreign_failed_or_other_rig(tmp_path):
+    sc = _scene()
+    good = write_params(tmp_path / "ok.toml")
+    params, validated, reasons = gate(good, sc)
+    assert validated and not reasons and params.controller.name == "paper"
+
+    edited = tmp_path / "edited.toml"
+    edited.write_text(good.read_text().replace("approach_height_m = 1.5", "approach_height_m = 2.5"))
+    assert edited.read_text() != good.read_text()
+    with pytest.raises(ConfigError, match="signature"):
+        gate(edited, sc)
+
+    foreign = tmp_path / "foreign.toml"
+    foreign.write_text("[strategy]\napproach_height_m = 1.5\n")
+    with pytest.raises(ConfigError, match="format"):
+        gate(foreign, sc)
+
+    failed = write_params(tmp_path / "failed.toml", passed=False)
+    with pytest.raises(ConfigError, match="validation.passed"):
+        gate(failed, sc)
+
+    with pytest.raises(ConfigError, match="rig.mirror_sha256"):
+        gate(good, sc.with_overrides({"mirror.tilt_deg": 32.0}))
+    with pytest.raises(ConfigError, match="rig.T_body_cam"):
+        gate(good, sc.with_overrides({"mount.pitch_deg": 10.5}))
+    with pytest.raises(ConfigError, match="no such file"):
+        gate(tmp_path / "missing.toml", sc)
+
+    params, validated, reasons = gate(edited, sc, unvalidated=True)
+    assert not validated and "signature" in reasons[0] and params.strategy.approach_height_m == 2.5
+
+
+def test_dry_run_connects_streams_and_never_takes_off(tmp_path):
+    with emulator(tmp_path, frames="synthetic", scale=0.5, fps=15, overrides=FORWARD_START) as emu:
+        out = tmp_path / "dry"
+        rc = fly_tello(_args(emu, write_params(tmp_path / "p.toml"), out, dry_run=True, dry_run_s=3.0))
+    s = _summary(out)
+    assert rc == 0 and s["dry_run"] and not s["flew"] and s["validated"]
+    assert s["queries"]["battery?"] == "87" and s["queries"]["tof?"].endswith("mm")
+    assert s["frames"] >= 10 and s["first_frame_s"] < 3.0
+    assert 8.0 <= s["state_rate_hz"] <= 12.0
+    df = _check_log(out)
+    assert (df.phase == "dry_run").sum() >= 4
+    log = emulator_log(emu)
+    cmds = set(log.loc[log.event == "cmd", "text"])
+    assert "takeoff" not in cmds and not any(c.split()[0] in ("rc", "go", "forward") for c in cmds)
+    assert set(log["mode"]) <= {"landed", "booting"}
+
+
+# --------------------------------------------------------------------------- flights
+def test_full_landing_through_the_emulator_lands_within_15cm(tmp_path):
+    """Takeoff from the floor 2.7 m behind the marker, climb, forward view, blind spot, top view,
+    descent, final displacement, land: the simulation's strategy over UDP, in wall-clock time."""
+    params = write_params(tmp_path / "p.toml", {"controller.name": "cascade"})
+    with emulator(tmp_path, frames="synthetic", scale=0.5, fps=15, overrides=FORWARD_START) as emu:
+        out = tmp_path / "flight"
+        rc = fly_tello(_args(emu, params, out))
+        end = emu._true_xyz()
+    s = _summary(out)
+    log = emulator_log(emu)
+    print("landing through the emulator:", {k: s[k] for k in ("end_reason", "duration_s", "phase_times_s")},
+          "true end (marker frame, m):", end)
+    assert rc == 0 and s["landed"] and s["end_reason"] == "nominal", _events(s)[-15:]
+    assert log.iloc[-1]["mode"] == "landed"
+    assert float(np.hypot(end[0], end[1])) < 0.15 and abs(end[2]) < 0.1
+    phases = set(_check_log(out).phase)
+    assert {"approach_forward", "approach_top", "descend"} <= phases, phases
+    ev = _events(s)
+    assert "sdk takeoff -> ok" in ev and "sdk land -> ok" in ev
+
+
+def test_fault_takeoff_error_reply_aborts_before_flying(tmp_path):
+    with emulator(tmp_path, faults=["error_reply:cmd=takeoff,text=error,n=1"], dynamics=FAST) as emu:
+        out = tmp_path / "f"
+        rc = fly_tello(_args(emu, write_params(tmp_path / "p.toml"), out))
+    s = _summary(out)
+    assert rc == 4 and s["aborted"] and s["end_reason"] == "aborted: takeoff_error:error"
+    assert emulator_log(emu).iloc[-1]["mode"] == "landed"
+    _check_log(out)
+
+
+def test_fault_low_battery_refuses_takeoff(tmp_path):
+    with emulator(tmp_path, faults=["battery:start_pct=25"], dynamics=FAST) as emu:
+        out = tmp_path / "f"
+        rc = fly_tello(_args(emu, write_params(tmp_path / "p.toml"), out))
+    s = _summary(out)
+    assert rc == 4 and s["end_reason"] == "aborted: low_battery"
+    log = emulator_log(emu)
+    assert "takeoff" not in set(log.loc[log.event == "cmd", "text"])
+
+
+def _airborne_near_marker():
+    """Hovering 1.2 m up with the marker 0.7 m ahead (whole in the top view): a short final approach."""
+    return {"rig.distance_m": 0.7, "rig.lateral_m": 0.0, "rig.height_m": 1.2}
+
+
+def test_fault_rejected_final_move_falls_back_and_lands(tmp_path):
+    """`error No valid imu` (the VPS in poor light) to every move: rc fallback, then land."""
+    params = write_params(tmp_path / "p.toml", {"controller.name": "cascade"})
+    with emulator(tmp_path, faults=["vps_error:from=start,at_s=0"], frames="synthetic", scale=0.5, fps=15,
+                  dynamics=FAST, overrides=_airborne_near_marker(), start_airborne=True) as emu:
+        out = tmp_path / "f"
+        rc = fly_tello(_args(emu, params, out))
+    s = _summary(out)
+    ev = " | ".join(_events(s))
+    assert s["landed"], ev[-2000:]
+    assert "No valid imu" in ev and "displace_error_fallback" in ev
+    log = emulator_log(emu)
+    assert log.iloc[-1]["mode"] == "landed"
+    assert (log.event == "fault").any()
+    assert rc in (0, 3)
+
+
+def test_fault_frozen_video_hovers_then_lands(tmp_path):
+    with emulator(tmp_path, faults=["freeze_video:from=streamon,at_s=2,for_s=30"], frames="synthetic", scale=0.5,
+                  fps=15, dynamics=FAST, overrides=_airborne_near_marker(), start_airborne=True) as emu:
+        out = tmp_path / "f"
+        rc = fly_tello(_args(emu, write_params(tmp_path / "p.toml"), out))
+    s = _summary(out)
+    assert rc == 3 and s["landed"] and s["end_reason"] == "video_frozen", _events(s)[-10:]
+    assert emulator_log(emu).iloc[-1]["mode"] == "landed"
+    _check_log(out)
+
+
+def test_fault_stale_state_lands(tmp_path):
+    with emulator(tmp_path, faults=["stop_state:from=streamon,at_s=2,for_s=60"], frames="synthetic", scale=0.5,
+                  fps=15, dynamics=FAST, overrides=_airborne_near_marker(), start_airborne=True) as emu:
+        out = tmp_path / "f"
+        rc = fly_tello(_args(emu, write_params(tmp_path / "p.toml"), out))
+    s = _summary(out)
+    assert rc == 3 and s["landed"] and s["end_reason"] == "state_lost", _events(s)[-10:]
+    assert emulator_log(emu).iloc[-1]["mode"] == "landed"
+
+
+def test_fault_lost_marker_searches_then_lands(tmp_path):
+    quick_search = {"strategy.hold_s": 1.0, "strategy.search_timeout_s": 3.0, "strategy.max_searches": 1}
+    with emulator(tmp_path, faults=["occlude_marker:from=streamon,at_s=3,for_s=600"], frames="synthetic", scale=0.5,
+                  fps=15, dynamics=FAST, overrides=_airborne_near_marker(), start_airborne=True) as emu:
+        out = tmp_path / "f"
+        rc = fly_tello(_args(emu, write_params(tmp_path / "p.toml", quick_search), out))
+    s = _summary(out)
+    ev = " | ".join(_events(s))
+    assert s["landed"] and s["end_reason"] == "marker_lost", ev[-1500:]
+    assert "-> hold" in ev and "-> search" in ev
+    assert rc == 3
+    assert emulator_log(emu).iloc[-1]["mode"] == "landed"
+
+
+def test_fault_dropped_takeoff_reply_then_ctrl_c(tmp_path):
+    """The takeoff's reply is lost: the state shows the drone airborne, no second takeoff is sent
+    and the flight goes on; then Ctrl-C mid-flight: it lands, exit 130."""
+    params = write_params(tmp_path / "p.toml", {"strategy.takeoff_timeout_s": 3.0})
+    with emulator(tmp_path, faults=["drop_reply:cmd=takeoff,n=1"], frames="synthetic", scale=0.5, fps=15,
+                  dynamics=FAST, overrides=FORWARD_START) as emu:
+        out = tmp_path / "f"
+        timer = threading.Timer(8.0, lambda: os.kill(os.getpid(), signal.SIGINT))
+        timer.start()
+        try:
+            rc = fly_tello(_args(emu, params, out))
+        finally:
+            timer.cancel()
+    s = _summary(out)
+    ev = _events(s)
+    assert rc == 130 and s["landed"] and s["end_reason"] == "interrupted", ev[-10:]
+    assert "reply_lost:takeoff" in ev
+    log = emulator_log(emu)
+    assert (log.loc[log.event == "cmd", "text"] == "takeoff").sum() == 1
+    assert log.iloc[-1]["mode"] == "landed"
