@@ -316,3 +316,30 @@ def test_fault_occluded_marker_and_wind(tmp_path):
 
     still, windy = drift([]), drift(["wind:preset=outdoor_moderate"])
     assert still < 0.05 and windy > still + 0.1, (still, windy)  # measured 0.01 vs 0.28 m
+
+
+@pytest.mark.render
+def test_rendered_camera_occluder_hides_the_marker():
+    """The Mitsuba camera of the emulator: the marker decodes in the forward view, and the
+    occluding board of an `occlude_marker` fault hides it (the board is parked under the floor
+    otherwise)."""
+    import cv2
+
+    from mirrorbench.flight.emulator import RenderedCamera
+
+    sc = __import__("tello_helpers").scene().with_overrides({"rig.distance_m": 2.7})
+    cam = RenderedCamera(sc, scale=0.5, spp=4)
+    try:
+        T = sc.T_world_body()
+        seen, hidden = cam.capture(T), cam.capture(T, occluded=True)
+    finally:
+        cam.close()
+    assert seen.shape == (720, 960, 3)
+    det = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_5X5_50))
+
+    def ids(rgb):
+        _, found, _ = det.detectMarkers(cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY))
+        return set() if found is None else set(found.ravel().tolist())
+
+    assert sc.marker.outer_id in ids(seen)
+    assert not ids(hidden)

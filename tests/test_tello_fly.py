@@ -149,11 +149,18 @@ def test_fault_takeoff_error_reply_aborts_before_flying(tmp_path):
     _check_log(out)
 
 
-def test_fault_low_battery_refuses_takeoff(tmp_path):
+def test_fault_low_battery_refuses_takeoff_and_unvalidated_is_recorded(tmp_path, capsys):
+    """Battery 25 % (the strategy refuses takeoff below 30 %), flown with an edited parameter file
+    and --unvalidated: a warning, and validated = false with the reason in the summary."""
+    good = write_params(tmp_path / "p.toml")
+    edited = tmp_path / "edited.toml"
+    edited.write_text(good.read_text().replace("hold_s = 2.0", "hold_s = 2.5"))
     with emulator(tmp_path, faults=["battery:start_pct=25"], dynamics=FAST) as emu:
         out = tmp_path / "f"
-        rc = fly_tello(_args(emu, write_params(tmp_path / "p.toml"), out))
+        rc = fly_tello(_args(emu, edited, out, unvalidated=True))
     s = _summary(out)
+    assert "WARNING: flying UNVALIDATED" in capsys.readouterr().err
+    assert s["validated"] is False and "signature" in s["validation_reasons"][0]
     assert rc == 4 and s["end_reason"] == "aborted: low_battery"
     log = emulator_log(emu)
     assert "takeoff" not in set(log.loc[log.event == "cmd", "text"])
