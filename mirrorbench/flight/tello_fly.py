@@ -41,6 +41,18 @@ DRY_RUN_ESTIMATE_HZ = 2.0
 T_BODY_CAM_TOL = 1e-6
 
 
+def add_fly_arguments(p) -> None:
+    """The ``fly`` parser's options for ``--tello`` beyond the shared ones (host, params,
+    unvalidated, dry-run, out, scene, controller): ports, the local address, the dry-run length."""
+    p.add_argument("--cmd-port", type=int, default=sdk.CMD_PORT, metavar="N", help="(tello) the drone's command port")
+    p.add_argument("--state-port", type=int, default=sdk.STATE_PORT, metavar="N", help="(tello) our state port")
+    p.add_argument("--video-port", type=int, default=sdk.VIDEO_PORT, metavar="N", help="(tello) our video port")
+    p.add_argument("--local-ip", default="0.0.0.0", metavar="ADDRESS",
+                   help="(tello) the address our sockets bind to (default every interface)")
+    p.add_argument("--dry-run-s", type=float, default=DRY_RUN_S, metavar="S",
+                   help=f"(tello) how long a --dry-run streams (default {DRY_RUN_S:g} s)")
+
+
 # --------------------------------------------------------------------------- the gate
 def gate(params_path, scene, unvalidated: bool = False):
     """``(FlightParams, validated, reasons)`` for flying ``scene``'s rig with ``params_path``.
@@ -161,6 +173,12 @@ def fly_tello(args) -> int:
                          "`mirrorbench landing` run; --unvalidated to fly anything else)")
     if not getattr(args, "out", None):
         raise InputError("fly --tello needs --out DIR")
+    for name in ("cmd_port", "state_port", "video_port"):
+        v = getattr(args, name, None)
+        if v is not None and not 1 <= int(v) <= 65535:
+            raise InputError(f"--{name.replace('_', '-')} {v}: allowed 1-65535")
+    if getattr(args, "dry_run_s", None) is not None and not 0.5 <= float(args.dry_run_s) <= 3600:
+        raise InputError(f"--dry-run-s {args.dry_run_s}: allowed 0.5-3600")
     scene = _load_scene(getattr(args, "scene", None))
     params, validated, reasons = gate(args.params, scene, bool(getattr(args, "unvalidated", False)))
     if not validated:
