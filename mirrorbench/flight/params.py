@@ -52,7 +52,8 @@ SIGNING_KEY = b"mirrorbench/flight/validated_params/v1"
 #: Source that determines how a landing flies: the flight code, perception and the rig models.
 VALIDATED_CODE = ("flight/drone.py", "flight/perception.py", "flight/controllers.py", "flight/strategy.py",
                   "flight/params.py", "flight/dynamics.py", "flight/wind.py", "flight/camera.py", "flight/sim.py",
-                  "detect", "pose", "optics", "markers", "calib/imu.py", "config", "transforms.py")
+                  "detect", "pose", "optics", "markers", "calib/imu.py", "config", "transforms.py",
+                  "flight/sdk.py", "flight/tello_client.py", "flight/tello_fly.py")
 
 
 @dataclass(frozen=True)
