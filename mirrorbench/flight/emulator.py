@@ -403,7 +403,7 @@ class TelloEmulator:
             s.bind((self.cfg.host, self.cfg.cmd_port))
         except OSError as e:
             s.close()
-            raise InputError(f"tello-sim: cannot bind {self.cfg.host}:{self.cfg.cmd_port}: {e} "
+            raise InputError(f"cannot bind {self.cfg.host}:{self.cfg.cmd_port}: {e} "
                              "(an address of this host or of a network namespace it runs in)") from e
         s.settimeout(0.1)
         self.sock = s

@@ -1,7 +1,7 @@
 """The Tello SDK on the wire: command grammar and ranges, reply texts, the state string, and the
 H.264 Annex-B video stream cut into datagrams.
 
-Units on the wire are the SDK's (cm, dm/s, degrees, 0.001 g, hPa-like ``baro`` in m); they stay
+Units on the wire are the SDK's (cm, dm/s, degrees, 0.001 g, ``baro`` in m); they stay
 inside this module and the ``state_*`` log columns. Everything else in the project is SI.
 
 Sources (``../shared/notes/flight-facts.md``): Tello SDK 2.0 and 3.0 user guides (commands,

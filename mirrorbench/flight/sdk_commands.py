@@ -108,7 +108,8 @@ def _tello_sim(args) -> int:
     try:
         emu.start()
         while not done.wait(0.2):
-            pass
+            if emu.load_error is not None:
+                raise InputError(f"cannot build the simulated drone: {emu.load_error}")
     finally:
         emu.stop()
         for s, h in old.items():
