@@ -681,6 +681,7 @@ class TelloEmulator:
                 self.stats["state_sent"] += 1
             except OSError:
                 continue
+            self.log("state", text.strip())
 
     def _make_camera(self):
         if self._camera is not None:
