@@ -100,10 +100,29 @@ def test_gate_accepts_a_validated_file_and_refuses_edited_foreign_failed_or_othe
     assert not validated and "signature" in reasons[0] and params.strategy.approach_height_m == 2.5
 
 
+def test_cli_refuses_an_edited_file_without_flying(tmp_path, capsys):
+    from mirrorbench.cli import main
+
+    good = write_params(tmp_path / "ok.toml")
+    edited = tmp_path / "edited.toml"
+    edited.write_text(good.read_text().replace("approach_height_m = 1.5", "approach_height_m = 1.6"))
+    with emulator(tmp_path, faults=[]) as emu:
+        rc = main(["fly", "--tello", "--host", LOOPBACK, "--params", str(edited), "--out", str(tmp_path / "o")])
+        err = capsys.readouterr().err
+        assert rc == 2 and "signature" in err and "edited" in err
+    log = emulator_log(emu)
+    assert not (log.event == "cmd").any()  # refused before any packet
+
+
 def test_dry_run_connects_streams_and_never_takes_off(tmp_path):
     with emulator(tmp_path, frames="synthetic", scale=0.5, fps=15, overrides=FORWARD_START) as emu:
+        from mirrorbench.cli import main
+
         out = tmp_path / "dry"
-        rc = fly_tello(_args(emu, write_params(tmp_path / "p.toml"), out, dry_run=True, dry_run_s=3.0))
+        c = emu.cfg
+        rc = main(["fly", "--tello", "--dry-run", "--dry-run-s", "3", "--host", LOOPBACK, "--local-ip", LOOPBACK,
+                   "--cmd-port", str(c.cmd_port), "--state-port", str(c.state_port), "--video-port", str(c.video_port),
+                   "--params", str(write_params(tmp_path / "p.toml")), "--scene", str(SCENE), "--out", str(out)])
     s = _summary(out)
     assert rc == 0 and s["dry_run"] and not s["flew"] and s["validated"]
     assert s["queries"]["battery?"] == "87" and s["queries"]["tof?"].endswith("mm")
