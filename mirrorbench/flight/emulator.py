@@ -363,8 +363,9 @@ class TelloEmulator:
         self.stats = {"commands": 0, "replies": 0, "rc": 0, "state_sent": 0, "video_frames": 0,
                       "video_datagrams": 0, "video_dropped": 0, "max_datagram": 0}
         self._marker_inv = None
-        self._rng = np.random.default_rng(config.seed)
-        self._active_faults: set[int] = set()
+        self._client_port = config.cmd_port
+        self._busy_action = None
+        self._stream_restart = False
         self.sock = None
 
     # ------------------------------------------------------------------ helpers
@@ -633,7 +634,7 @@ class TelloEmulator:
                     self.log("note", text)
                     self._say(text)
                 if done is not None and self._busy_cmd is not None:
-                    cmd, action = self._busy_cmd, getattr(self, "_busy_action", None)
+                    cmd, action = self._busy_cmd, self._busy_action
                     self._busy_cmd = None
                     if cmd.name == "takeoff" and sdk.reply_is_ok(done):
                         self.anchors["takeoff"] = t
@@ -747,7 +748,7 @@ class TelloEmulator:
                 enc = None
                 continue
             t = self.now()
-            if getattr(self, "_stream_restart", False) or enc is None:
+            if self._stream_restart or enc is None:
                 self._stream_restart = False
                 enc = sdk.AnnexBEncoder(sdk.STREAM_WIDTH, sdk.STREAM_HEIGHT, self.cfg.fps,
                                         self.cfg.bitrate_bps)
