@@ -266,7 +266,7 @@ class RenderedCamera(_Camera):
     occluding board (a grey textured plane) is declared when the Renderer is built and parked
     below the floor until an ``occlude_marker`` fault puts it 5 cm over the marker."""
 
-    def __init__(self, scene, scale: float = 1 / 3, spp: int = 2, seed: int = 0):
+    def __init__(self, scene, scale: float = 1 / 3, spp: int = 8, seed: int = 0):
         from mirrorbench.render.renderer import Renderer
         from mirrorbench.sensor.config import VideoConfig
         from mirrorbench.sensor.pipeline import FramePipeline
@@ -309,7 +309,7 @@ class EmulatorConfig:
     video_port: int = sdk.VIDEO_PORT
     frames: str = "render"          # render | synthetic
     scale: float = 1 / 3
-    spp: int = 2
+    spp: int = 8
     fps: int = 30
     bitrate_bps: int = 3_000_000
     physics_hz: float = 200.0

@@ -32,7 +32,9 @@ def register(subparsers) -> None:
     p.add_argument("--frames", default="render", choices=("render", "synthetic"),
                    help="Mitsuba renders (default) or synthetic frames (no Mitsuba)")
     p.add_argument("--scale", type=float, default=1 / 3, help="render resolution / 960x720 (upscaled)")
-    p.add_argument("--spp", type=int, default=2, help="samples per pixel of the renders")
+    p.add_argument("--spp", type=int, default=8,
+                   help="samples per pixel of the renders (default 8: at 2 spp the 320x240 renders are too noisy "
+                        "for the detector to find the 25 cm marker at 2.7 m; 8 spp finds it)")
     p.add_argument("--fps", type=int, default=30, help="video frame rate")
     p.add_argument("--bitrate", type=float, default=3e6, help="video bitrate, bit/s")
     p.add_argument("--battery", type=float, default=87.0, help="battery at launch, percent")
