@@ -132,7 +132,8 @@ def test_dry_run_connects_streams_and_never_takes_off(tmp_path):
     assert (df.phase == "dry_run").sum() >= 4
     log = emulator_log(emu)
     cmds = set(log.loc[log.event == "cmd", "text"])
-    assert "takeoff" not in cmds and not any(c.split()[0] in ("rc", "go", "forward") for c in cmds)
+    assert "takeoff" not in cmds and not any(c.split()[0] in ("go", "forward", "land") for c in cmds)
+    assert not (log.event == "rc").any()  # not even a keepalive rc
     assert set(log["mode"]) <= {"landed", "booting"}
 
 

@@ -255,6 +255,7 @@ def _dry_run(client, perception, out: Path, common: dict, seconds: float) -> int
     end_reason, code = "dry_run", 0
     try:
         rep = client.connect()
+        client.link.keepalive_enabled = False  # on the ground: no rc at all
         row("preflight", f"connect -> {'TIMEOUT' if rep.timed_out else rep.text}", sdk_cmd="command",
             sdk_reply=rep.text, lat=rep.latency_s)
         if not rep.ok:
