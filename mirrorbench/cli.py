@@ -17,6 +17,7 @@ COMMAND_MODULES = (
     "mirrorbench.bench.commands",     # run, report
     "mirrorbench.calib.commands",     # calibrate
     "mirrorbench.flight.commands",    # fly, landing
+    "mirrorbench.flight.sdk_commands",  # tello-sim
 )
 
 
