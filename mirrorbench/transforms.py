@@ -60,9 +60,16 @@ def reflection_T(normal, offset: float) -> np.ndarray:
 
 
 def rotation_angle(R_a: np.ndarray, R_b: np.ndarray) -> float:
-    """Angle (radians) of the relative rotation R_a^T R_b (geodesic distance on SO(3))."""
-    c = (np.trace(R_a.T @ R_b) - 1.0) / 2.0
-    return float(np.arccos(np.clip(c, -1.0, 1.0)))
+    """Angle (radians, in [0, pi]) of the relative rotation R_a^T R_b (geodesic distance on SO(3)).
+
+    ``atan2(|axis part|, cos part)`` of the relative rotation: accurate to machine precision near
+    0 and near pi, where ``arccos((trace - 1) / 2)`` loses half the digits (it returns ~1e-8 rad
+    for any angle below that).
+    """
+    R = np.asarray(R_a, dtype=float).T @ np.asarray(R_b, dtype=float)
+    sin_part = 0.5 * np.linalg.norm([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    cos_part = 0.5 * (np.trace(R) - 1.0)
+    return float(np.arctan2(sin_part, cos_part))
 
 
 def project_to_so3(M: np.ndarray) -> np.ndarray:

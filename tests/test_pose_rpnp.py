@@ -5,6 +5,8 @@ import numpy as np
 import pytest
 
 import mirrorbench.pose.rpnp_solver as rs
+from mirrorbench.pose import rpnp_fast
+from mirrorbench.pose.rpnp_common import GN_STEP_TOL
 from mirrorbench.errors import InputError
 from mirrorbench.pose import rpnp
 
@@ -86,15 +88,49 @@ def test_non_planar_noise_free(n):
         assert rot_err(R, Re) < 1e-6 and np.linalg.norm(te - t) < 1e-6
 
 
-def test_scalar_and_numpy_paths_agree():
+def test_fast_path_matches_the_reference_closed_form():
+    """Steps 1-4 on Python floats (the fast path) and on numpy (the reference) agree."""
     rng = np.random.default_rng(5)
-    for n in (4, 7, 10):
-        R, t = planar_problem(rng)
-        X = rng.uniform(-0.3, 0.3, (n, 3))
-        x = project(R, t, X) + rng.normal(0, 1.0 / F_PX, (n, 2))
-        Rs, ts, _, _ = rs._rpnp_scalar(X, x)
-        Rv, tv = rs._rpnp_closed_form(X, x, 0)
-        assert np.allclose(np.array(Rs), Rv, atol=1e-9) and np.allclose(ts, tv, atol=1e-9)
+    for n in (4, 7, 10, 12):
+        for _ in range(10):
+            R, t = planar_problem(rng)
+            X = rng.uniform(-0.3, 0.3, (n, 3))
+            x = project(R, t, X) + rng.normal(0, 1.0 / F_PX, (n, 2))
+            Rs, ts, _, _ = rpnp_fast.closed_form_scalar(X, x)
+            Rv, tv = rs.closed_form(X, x, 0)
+            assert np.abs(np.array(Rs) - Rv).max() < 1e-11 and np.abs(np.array(ts) - tv).max() < 1e-11
+
+
+def test_fast_path_matches_the_reference_at_the_shipped_tolerance():
+    """rpnp() as shipped (fast path, default stopping rule) against rpnp_reference() as shipped:
+    the same steps and the same Gauss-Newton stopping decision give the same pose."""
+    rng = np.random.default_rng(15)
+    worst = 0.0
+    for n in (4, 4, 5, 8, 12):
+        for _ in range(20):
+            R, t = planar_problem(rng)
+            X = rng.uniform(-0.3, 0.3, (n, 3)) if n > 4 else SQUARE
+            x = project(R, t, X) + rng.normal(0, 1.0 / F_PX, (n, 2))
+            Rf, tf = rpnp(X, x)
+            Rr, tr = rs.rpnp_reference(X, x)
+            worst = max(worst, np.abs(Rf - Rr).max(), np.abs(tf - tr).max())
+    assert worst < 1e-11
+
+
+def test_refinement_paths_take_the_same_steps():
+    """From the same start both Gauss-Newton loops stop after the same step, for every budget."""
+    rng = np.random.default_rng(10)
+    R, t = planar_problem(rng)
+    X = rng.uniform(-0.3, 0.3, (8, 3))
+    x = project(R, t, X) + rng.normal(0, 1.0 / F_PX, (8, 2))
+    R0, t0 = rs.rpnp_reference(X, x, refine=False)
+    R0 = rs.rotation_from_vector(np.array([0.02, -0.01, 0.03])) @ R0  # start off the optimum
+    t0 = t0 + np.array([0.01, 0.0, -0.02])
+    for iterations in (1, 2, 3, 10):
+        Ra, ta = rs.refine_gauss_newton(X, x, R0, t0, max_iterations=iterations)
+        Rb, tb = rpnp_fast.refine_scalar(X.tolist(), x.tolist(), R0.tolist(), t0.tolist(), iterations,
+                                         GN_STEP_TOL)
+        assert np.abs(Ra - np.array(Rb)).max() < 1e-12 and np.abs(ta - np.array(tb)).max() < 1e-12
 
 
 def test_many_points_sampling_is_seeded():
@@ -149,17 +185,6 @@ def test_refinement_reaches_the_least_squares_optimum():
         c_lm = cost(cv2.Rodrigues(rv)[0], tv.ravel())
         assert cost(R1, t1) <= cost(R0, t0) + 1e-18
         assert cost(R1, t1) <= c_lm * (1 + 1e-6) + 1e-20
-
-
-def test_numpy_refinement_matches_scalar():
-    rng = np.random.default_rng(10)
-    R, t = planar_problem(rng)
-    X = rng.uniform(-0.3, 0.3, (8, 3))
-    x = project(R, t, X) + rng.normal(0, 1.0 / F_PX, (8, 2))
-    R0, t0 = rpnp(X, x, refine=False)
-    Ra, ta = rs.refine_gauss_newton(X, x, R0, t0)
-    Rb, tb = rs._refine_scalar(X.tolist(), x.tolist(), R0.tolist(), t0.tolist(), 10, 1e-18)
-    assert np.allclose(Ra, Rb, atol=1e-9) and np.allclose(ta, tb, atol=1e-9)
 
 
 @pytest.mark.parametrize("X, x", [
