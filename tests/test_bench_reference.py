@@ -211,3 +211,40 @@ def test_paired_report_counts_match_a_recount_of_the_frames(paired_run):
     assert ("At rig.distance_m = 2.6: on the lit floor the render noise is 2.00 % per pixel vs the sensor's shot "
             "noise 1.30 % (**above it**); the largest mean difference from the reference is -0.40 % (marker white, "
             "-1.5 standard errors).") in text
+
+
+def test_reference_points_reuse_their_default_points_full_frames(paired_run):
+    """Each default frame renders once: the reference point's full frames (same pose, seed, spp)
+    come from the memo, only its windows are rendered."""
+    _, made = paired_run
+    calls = made[0].calls
+    assert sum(c is None for _, c in calls) == 2 * 6      # 2 points x 6 frames, not twice that
+
+
+def test_frame_memo_returns_what_the_renderer_would():
+    from mirrorbench.bench.reference import FrameMemo
+
+    class Counting:
+        def __init__(self):
+            self.n = 0
+
+        def render(self, T_world_body, T_world_marker=None, spp=None, seed=0, crop=None):
+            self.n += 1
+            rng = np.random.default_rng([int(seed), int(spp or 0), int(T_world_body[0, 3] * 1000)])
+            img = rng.random((4, 6, 3)).astype(np.float32)
+            return img if crop is None else img[crop[1]:crop[1] + crop[3], crop[0]:crop[0] + crop[2]]
+
+    r = Counting()
+    m = FrameMemo(r, capacity=2)
+    T = np.eye(4)
+    a = m.render(T, spp=4, seed=1)
+    a[...] = -1                                            # a caller's edit must not reach the memo
+    b = m.render(T, spp=4, seed=1)
+    assert r.n == 1 and m.hits == 1 and np.array_equal(b, Counting().render(T, spp=4, seed=1))
+    m.render(T, spp=4, seed=2)                             # another seed: a render
+    m.render(T, spp=8, seed=1)                             # another spp: a render, evicts seed 1 / spp 4
+    assert r.n == 3
+    m.render(T, spp=4, seed=1)
+    assert r.n == 4
+    m.render(T, spp=4, seed=2, crop=(0, 0, 2, 2))          # windows always render
+    assert r.n == 5

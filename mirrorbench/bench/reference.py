@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from mirrorbench.dataset.sources import RendererCache
 from mirrorbench.errors import InputError
 
 #: Window margin around the printed sheet, pixels (see the module docstring).
@@ -113,3 +114,73 @@ class ReferenceCropRenderer:
     def close(self) -> None:
         if hasattr(self._r, "close"):
             self._r.close()
+
+
+class FrameMemo:
+    """Wraps a renderer and remembers its last ``capacity`` full-frame renders by their arguments.
+
+    A paired reference dataset has the same poses, seeds and spp as its default dataset and is
+    rendered right after it, so its full frames (before the windows go in) are the default
+    dataset's frames: with the memo they are taken from memory instead of rendered a second time
+    (a third of the study's render time). The renderer is deterministic for the same arguments in
+    one process, so a hit is the frame a render would return; each call gets its own copy. Window
+    renders (``crop``) always render. ``hits`` counts the frames served from memory."""
+
+    def __init__(self, renderer, capacity: int):
+        from collections import OrderedDict
+
+        self._r = renderer
+        self.capacity = max(0, int(capacity))
+        self._memo = OrderedDict()
+        self.hits = 0
+
+    def __getattr__(self, name):
+        return getattr(self._r, name)
+
+    def render(self, T_world_body, T_world_marker=None, spp=None, seed: int = 0, plane_poses=None,
+               light_scale=None, crop=None):
+        extra = {k: v for k, v in (("plane_poses", plane_poses), ("light_scale", light_scale), ("crop", crop))
+                 if v is not None}   # only what was given: renderer-likes need not take them all
+        if crop is not None or self.capacity == 0:
+            return self._r.render(T_world_body, T_world_marker, spp=spp, seed=seed, **extra)
+        key = (np.asarray(T_world_body, float).tobytes(),
+               None if T_world_marker is None else np.asarray(T_world_marker, float).tobytes(),
+               spp, int(seed), light_scale,
+               None if plane_poses is None else tuple(sorted((k, np.asarray(v, float).tobytes())
+                                                              for k, v in plane_poses.items())))
+        img = self._memo.get(key)
+        if img is None:
+            img = np.asarray(self._r.render(T_world_body, T_world_marker, spp=spp, seed=seed, **extra))
+            self._memo[key] = img
+            while len(self._memo) > self.capacity:
+                self._memo.popitem(last=False)
+        else:
+            self.hits += 1
+            self._memo.move_to_end(key)
+        return img.copy()
+
+    def close(self) -> None:
+        """Forget the frames (the wrapped renderer belongs to whoever made it)."""
+        self._memo.clear()
+
+
+class FrameMemoPool(RendererCache):
+    """:class:`~mirrorbench.dataset.sources.RendererCache` whose renderer remembers its last
+    ``capacity`` full frames (:class:`FrameMemo`): for experiments with paired reference points."""
+
+    def __init__(self, capacity: int):
+        super().__init__()
+        self.capacity = int(capacity)
+        self._memo = None
+
+    def get(self, scene):
+        renderer = super().get(scene)
+        if self._memo is None or self._memo._r is not renderer:
+            self._memo = FrameMemo(renderer, self.capacity)
+        return self._memo
+
+    def close(self):
+        if self._memo is not None:
+            self._memo.close()
+        self._memo = None
+        super().close()

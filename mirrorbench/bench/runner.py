@@ -341,7 +341,13 @@ def run_experiment(exp: Experiment, out_dir, quick: bool = False, cache_dir=None
                 det_rows += dr_
                 pose_rows += pr
                 datasets.append(entry)
-    pool = RendererPool()
+    if any(pt.get("reference") for pt in points):
+        # the reference points reuse their default point's full frames (same poses and seeds)
+        from mirrorbench.bench.reference import FrameMemoPool
+
+        pool = FrameMemoPool(frames_n)
+    else:
+        pool = RendererPool()
     bar = tqdm(total=len(points) * frames_n, unit="frame", desc=exp.name, disable=not progress,
                dynamic_ncols=True, file=sys.stderr, smoothing=0.0)
     for pi, (pt, sc) in enumerate(zip(points, scenes)):
