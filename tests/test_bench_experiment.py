@@ -30,7 +30,7 @@ def test_table1_config_is_the_papers_rig():
     sc = point_scene(e.base_scene(), e.points()[0])
     assert sc.rig.height_m == 1.5 and sc.marker.side_m == 0.25 and sc.marker.tilt_deg == 0
     assert sc.rig.distance_m == 1.6
-    assert set(e.detectors) == {"opencv", "opencv+cra"}
+    assert set(e.detectors) == {"opencv", "opencv+cra", "opencv+cra_authors"}
     assert len(e.points(quick=True)) < len(e.points())
 
 

@@ -139,15 +139,39 @@ def test_inner_marker_classified_and_outer_ranked_first(rig, bg):
 
 
 # ----------------------------------------------------------------------------- CRA
-def test_diagonal_tests_paper_and_authors_variant():
+def test_diagonal_tests_paper_rule_and_the_authors_opposite_edge_rule():
+    # hand-computed: the authors' rule takes a = v0 - v1, b = v3 - v2 (opposite edges), la =
+    # sqrt(|ax^2 - ay^2|), lb likewise, and accepts |la - lb| < 30 px (absolute, at 960 px width)
     square = np.array([[0, 0], [10, 0], [10, 10], [0, 10]], float)
-    rect = np.array([[0, 0], [20, 0], [20, 10], [0, 10]], float)    # equal diagonals, unequal sides
-    kite = np.array([[0, 0], [10, -2], [30, 0], [10, 2]], float)    # diagonals 30 vs 4
+    trapezoid = np.array([[0, 0], [100, 0], [80, 50], [20, 50]], float)  # la 100, lb 60; diagonals equal
+    kite = np.array([[0, 0], [10, -2], [30, 0], [10, 2]], float)         # la 9.80, lb 19.90; diagonals 30 vs 4
+    diamond = np.array([[0, -50], [50, 0], [0, 50], [-50, 0]], float)    # 45 deg edges: la = lb = 0
     paper, authors = CRAParams(), CRAParams(diagonal_test="authors")
     assert diagonal_ok(square, paper) and diagonal_ok(square, authors)
-    assert diagonal_ok(rect, paper)           # the paper's rule only looks at diagonals
-    assert not diagonal_ok(rect, authors)     # sqrt(|20^2 - 10^2|) / 20 = 0.87 > 0.8
+    assert diagonal_ok(trapezoid, paper)            # the paper's rule only looks at diagonals
+    assert not diagonal_ok(trapezoid, authors)      # |100 - 60| = 40 >= 30
+    assert diagonal_ok(trapezoid, authors, scale=2.0)  # 30 px at 960 px is 60 px at 1920 px
     assert not diagonal_ok(kite, paper)
+    assert diagonal_ok(kite, authors)               # |9.80 - 19.90| = 10.1 < 30: small quads always pass
+    assert diagonal_ok(diamond, authors) and diagonal_ok(diamond, paper)
+    near = np.array([[0, 0], [100, 0], [85, 50], [15, 50]], float)       # la 100, lb 70.0...
+    assert not diagonal_ok(near, authors)           # |100 - 70| = 30 is not < 30
+    assert diagonal_ok(near + [[0, 0], [0, 0], [0.5, 0], [0, 0]], authors)  # lb 70.5: 29.5 < 30
+
+
+def test_cra_params_choices_and_the_authors_preset():
+    with pytest.raises(InputError, match="diagonal_test"):
+        CRAParams(diagonal_test="adjacent")
+    with pytest.raises(InputError, match="region"):
+        CRAParams(region="tiles")
+    a = CRAParams.authors()
+    assert (a.region, a.gray_conversion, a.measure_on, a.diagonal_test, a.select, a.corner_order) == (
+        "frame", "authors", "contour", "authors", "last", "authors")
+    assert a.authors_threshold_px == 30.0 and a.approx_eps_frac == 0.01 and a.close_kernel_px == 4
+    assert not (a.refine_corners or a.edge_refine or a.verify or a.require_convex)
+    d = CRAParams()
+    assert (d.region, d.diagonal_test, d.select, d.verify) == ("views", "paper", "best", True)
+    assert CRAParams.authors(authors_threshold_px=20.0).authors_threshold_px == 20.0
 
 
 def test_corner_order_helpers():

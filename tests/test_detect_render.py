@@ -66,3 +66,66 @@ def test_detect_cli_on_a_rendered_dataset_matches_its_ground_truth(tmp_path):
     assert np.linalg.norm(r.corners_px - g.corners_px, axis=1).max() < 1.0
     assert np.linalg.norm(r.T_cam_marker[:3, 3] - g.T_cam_marker[:3, 3]) < 0.02           # 2 cm
     assert np.degrees(rotation_angle(r.T_cam_marker[:3, :3], g.T_cam_marker[:3, :3])) < 2.0
+
+
+# ----------------------------------------------------------------------------- full-resolution Table 1 frames
+TABLE1_DISTANCES_M = (0.7, 0.9, 1.1, 3.0, 3.6)   # top view at 0.7-1.1 m, forward view at 3.0-3.6 m
+
+
+@pytest.fixture(scope="module")
+def table1_frames():
+    """{distance: (rgb uint8, ground-truth rows)} at 960x720, 16 spp, clean render."""
+    from mirrorbench.dataset.groundtruth import frame_ground_truth
+    from mirrorbench.dataset.writer import linear_to_srgb8
+    from mirrorbench.render.renderer import Renderer
+
+    base = load_scene("scenes/table1_indoor.toml", ["render.max_depth=3"])
+    out = {}
+    with Renderer(base) as r:
+        for k, dist in enumerate(TABLE1_DISTANCES_M):
+            scene = load_scene("scenes/table1_indoor.toml", ["render.max_depth=3", f"rig.distance_m={dist}"])
+            T = scene.T_world_body()
+            out[dist] = (linear_to_srgb8(r.render(T, spp=16, seed=k + 1)),
+                         frame_ground_truth(scene, T, camera=r.camera))
+        out["rig"] = (r.camera, r.mirror_geometry, base.marker_model())
+    return out
+
+
+def test_every_marker_of_40px_or_more_is_found_to_1px_in_both_views(table1_frames):
+    from mirrorbench.detect import FusedDetector
+
+    camera, geom, marker = table1_frames["rig"]
+    det = FusedDetector(camera, geom, marker=marker)
+    checked = {"forward": 0, "mirror": 0}
+    for dist in TABLE1_DISTANCES_M:
+        rgb, gt = table1_frames[dist]
+        dets = det.detect(cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY))
+        for g in gt:
+            if not g["in_view"] or g["side_px"] < 40:
+                continue
+            gt_px = np.asarray(g["corners_px"], float).reshape(4, 2)
+            mine = [d for d in dets if d.view == g["view"] and d.marker == g["marker"]]
+            assert len(mine) == 1, (dist, g["marker"], g["view"], dets)
+            err = np.linalg.norm(mine[0].corners_px - gt_px, axis=1)
+            assert err.max() <= 1.0, (dist, g["marker"], g["view"], err)
+            checked[g["view"]] += 1
+    assert checked["mirror"] >= 3 and checked["forward"] >= 2, checked
+
+
+def test_authors_preset_matches_the_design_transcription_on_renders(table1_frames):
+    from mirrorbench.detect import CRADetector, CRAParams
+    from test_detect_authors import _same_quad, authors_cra_from_design
+
+    camera, geom, marker = table1_frames["rig"]
+    det = CRADetector(camera, geom, marker=marker, params=CRAParams.authors())
+    found = 0
+    for dist in TABLE1_DISTANCES_M:
+        rgb, gt = table1_frames[dist]      # RGB, as djitellopy delivers frames
+        quad, view = authors_cra_from_design(rgb)
+        dets = det.detect(rgb)
+        if quad is None:
+            assert dets == [], dist
+            continue
+        assert len(dets) == 1 and dets[0].view == view and _same_quad(quad, dets[0].corners_px), dist
+        found += 1
+    assert found >= 3   # the top-view marker at 0.7-1.1 m passes their filter

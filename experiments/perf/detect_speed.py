@@ -1,27 +1,31 @@
-"""Detector speed on 960x720 frames with one nested marker in view (ratios measured side by side).
+"""Detector speed and recall on the Table-1 renders, side by side in one process (``make bench``).
 
-Compares, on the same gray frames and in the same process, interleaved round by round (the
-machine is shared, so each figure is the median over rounds):
+Frames: ``experiments/table1.toml`` exactly (its scene, realistic image pipeline, frames, spp and
+seed), at the Table-1 distances 1.6-4.2 m plus 0.7, 0.9 and 1.1 m (the top view), rendered
+through the experiment cache (``cache/``; ``make table1`` fills the same cache, so after it only
+the three near points render: ~3 min here, once). Compared, interleaved round by round (the
+machine is shared: each figure is the median over rounds of the mean time per frame):
 
-- ``plain``: one ``cv2.aruco.ArucoDetector(DICT_5X5_50, DetectorParameters()).detectMarkers``
-  call on the full frame (OpenCV defaults) -- the baseline;
-- ``fused``: :class:`FusedDetector` (both views, mirror view flipped, CRA where OpenCV failed);
-- ``fused_tracking``: the same with ``tracking=True`` on a smoothly moving marker;
-- ``opencv_only``: ``FusedDetector(use_cra=False)``.
+- ``pair``: OpenCV defaults (``cv2.aruco.ArucoDetector(DICT_5X5_50, DetectorParameters())``)
+  on the frame plus on its flipped copy: the baseline of the speed targets;
+- ``plain``: one such call on the frame;
+- ``authors``: :class:`AuthorsDetector` ("OpenCV + CRA (authors)");
+- ``fused``: :class:`FusedDetector` (both views, nested-marker completion, CRA where OpenCV
+  failed); ``fused_2win``: the same with the previous ArUco windows (7, 23), the recall reference;
+- ``tracking``: the fused detector with ``tracking=True`` over each distance's frame sequence
+  (the tripod's jitter), timed on the distances where the marker is in view.
 
-Frames: synthetic (``mirrorbench.detect.synthetic``), the marker's outer side 40-150 px moving
-along a path, half of the sequence in the forward view, half in the mirror view (flipped).
+Recall: every ground-truth marker in view is scored with :func:`mirrorbench.bench.scoring.score_frame`
+(strict: corners within max(2 px, 5 % of the side)); ``frames`` = frames with a correct
+detection / frames with a marker in view; ``markers>=40px`` = correct / in-view markers whose
+side is >= 40 px; false = detections matching no marker. The pair is scored with its decodes
+mapped back to frame pixels (the flipped copy's in the top view).
 
-Run: ``.venv/bin/python experiments/perf/detect_speed.py [--rounds 7] [--frames 60]``
-
-``--cra-sweep`` instead compares, on far/blurred synthetic markers (light floor), the recall of
-OpenCV alone, CRA with the paper's diagonal rule, CRA with the authors' variant, and CRA with
-the optional eps fallback, plus false quads on marker-free frames with dark distractor boxes.
-
-``--rendered`` instead renders Table-1 frames (full resolution, 64 spp; mirror view at 0.7 and
-1.0 m, forward view at 2.8-4.2 m) and prints the fused detector's corner errors against
-the analytic ground truth, with ``cornerSubPix`` alone and with the edge refinement (the
-default), in about a minute.
+Run: ``.venv/bin/python experiments/perf/detect_speed.py [--rounds 5] [--time-frames 4]``
+(``--cra-sweep``: the CRA variants' recall on far synthetic markers instead; ``--rendered``: the
+fused detector's corner errors with ``cornerSubPix`` alone and with the edge refinement on
+64-spp renders, about a minute.)
+Targets (issue): fused >= 3x the pair on full frames, tracking >= 10x, no recall lost.
 """
 
 from __future__ import annotations
@@ -29,42 +33,199 @@ from __future__ import annotations
 import argparse
 import statistics
 import time
+from pathlib import Path
 
 import cv2
 import numpy as np
 
-from mirrorbench.detect import FusedDetector
-from mirrorbench.detect.synthetic import background, paste_marker, square_corners_px
-from mirrorbench.optics import CameraModel, CameraMount, MirrorModel
+ROOT = Path(__file__).resolve().parents[2]
+NEAR_M = (0.7, 0.9, 1.1)
 
 
-def make_frames(n: int, seed: int = 0) -> tuple[list[np.ndarray], list[str]]:
-    """``n`` frames: a marker moving smoothly, first half forward view, second half mirror view."""
-    bg = background(seed=seed)
-    frames, views = [], []
-    half = n // 2
-    for k in range(n):
-        s = (k % half) / max(1, half - 1)
-        side = 40 + 110 * s
-        if k < half:
-            c = square_corners_px((250 + 400 * s, 640 - 180 * s), side, 0.55, rotation_deg=5 * s)
-            views.append("forward")
-        else:
-            c = square_corners_px((700 - 400 * s, 60 + 200 * s), side, 0.7, mirrored=True,
-                                  rotation_deg=-5 * s)
-            views.append("mirror")
-        frames.append(paste_marker(bg, c, supersample=2))
-    return frames, views
+def table1_frames(distances=None, cache="cache", progress=True):
+    """[(distance_m, frame, gray, gt_rows)] of experiments/table1.toml at ``distances`` (default:
+    its sweep plus the top-view distances), rendered through the experiment cache."""
+    from tqdm import tqdm
+
+    from mirrorbench.bench.experiment import load_experiment, point_scene
+    from mirrorbench.bench.runner import RendererPool, ensure_dataset
+    from mirrorbench.dataset.reader import load_dataset
+
+    exp = load_experiment(ROOT / "experiments" / "table1.toml")
+    base = exp.base_scene()
+    if distances is None:
+        distances = list(NEAR_M) + [p["rig.distance_m"] for p in exp.points()]
+    pool = RendererPool()
+    out = []
+    try:
+        for d in tqdm(distances, desc="table1 frames", unit="point", disable=not progress):
+            scene = point_scene(base, {"rig.distance_m": d}, exp.source, exp.variants)
+            ds = ensure_dataset(scene, ROOT / cache, exp.n_frames(), exp.n_spp(), exp.seed, pool)
+            _, gt = load_dataset(ds)
+            for fi, g in gt.groupby("frame", sort=True):
+                rows = g.to_dict("records")
+                for r in rows:
+                    r["corners_px"] = np.asarray(r["corners_px"], float).reshape(4, 2)
+                gray = cv2.imread(str(Path(ds) / rows[0]["image"]), cv2.IMREAD_GRAYSCALE)
+                out.append((float(d), int(fi), gray, rows))
+    finally:
+        pool.close()
+    return out, exp
+
+
+class PlainPair:
+    """OpenCV defaults on the frame and on its flipped copy; decodes as Detections (frame pixels)."""
+
+    def __init__(self, camera, geometry, marker):
+        from mirrorbench.detect import ViewLayout
+
+        self.det = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_5X5_50),
+                                           cv2.aruco.DetectorParameters())
+        self.layout = ViewLayout(camera, geometry)
+        self.marker = marker
+
+    def raw(self, gray):
+        self.det.detectMarkers(gray)
+        self.det.detectMarkers(gray[::-1].copy())
+
+    def detect(self, gray):
+        from mirrorbench.detect.opencv_aruco import classify
+        from mirrorbench.detect.types import Detection
+
+        h = gray.shape[0]
+        out = []
+        for img, flip in ((gray, False), (np.ascontiguousarray(gray[::-1]), True)):
+            corners, ids, _ = self.det.detectMarkers(img)
+            if ids is None:
+                continue
+            for c, i in zip(corners, ids.ravel()):
+                q = np.asarray(c, float).reshape(4, 2).copy()
+                if flip:
+                    q[:, 1] = h - 1 - q[:, 1]
+                view = str(self.layout.view_of(q.mean(0))[0])
+                if (view == "mirror") != flip:
+                    continue  # the mirror view decodes only in the flipped copy, the forward one only unflipped
+                kind = classify(self.marker, int(i))
+                if kind != "unknown":
+                    out.append(Detection(view=view, marker=kind, id=int(i), corners_px=q, method="opencv"))
+        return out
+
+
+def recall(detector, frames, reset=None):
+    """(frames ok, frames with a marker, markers>=40px ok, markers>=40px, false detections)."""
+    from mirrorbench.bench import scoring
+
+    fo = fv = mo = mv = fp = 0
+    last_d = None
+    for d, _, gray, rows in frames:
+        if reset is not None and d != last_d:
+            reset()
+            last_d = d
+        dets = detector.detect(gray)
+        gs, ds = scoring.score_frame(dets, rows)
+        vis = [i for i, r in enumerate(rows) if r["in_view"]]
+        big = [i for i in vis if rows[i]["side_px"] >= 40]
+        fv += bool(vis)
+        fo += any(gs[i]["detected"] for i in vis)
+        mv += len(big)
+        mo += sum(gs[i]["detected"] for i in big)
+        fp += sum(s["false_positive"] for s in ds)
+    return fo, fv, mo, mv, fp
+
+
+def speed(args) -> int:
+    from mirrorbench.detect import ArucoParams, FusedDetector
+    from mirrorbench.detect.authors import AuthorsDetector
+
+    frames, exp = table1_frames(progress=not args.quiet)
+    scene = exp.base_scene()
+    cam, geom, marker = scene.camera_model(), scene.mirror_model().geometry(scene.camera_mount()), scene.marker_model()
+    pair = PlainPair(cam, geom, marker)
+    plain = pair.det
+    fused = FusedDetector(cam, geom, marker=marker)
+    fused2 = FusedDetector(cam, geom, marker=marker,
+                           aruco_params=ArucoParams(adaptive_win_min=7, adaptive_win_max=23, adaptive_win_step=16))
+    tracking = FusedDetector(cam, geom, marker=marker, tracking=True)
+    authors = AuthorsDetector(cam, geom, marker=marker)
+
+    # recall on every frame
+    rec = {"pair": recall(pair, frames), "authors": recall(authors, frames), "fused": recall(fused, frames),
+           "fused_2win": recall(fused2, frames), "tracking": recall(tracking, frames, reset=tracking.reset)}
+
+    # timing: the first --time-frames frames of each distance; tracking on the in-view distances
+    per = {}
+    for f in frames:
+        per.setdefault(f[0], []).append(f)
+    timed = [f for d in per for f in per[d][: args.time_frames]]
+    seen = [d for d in per if any(r["in_view"] for f in per[d] for r in f[3])]
+    seqs = [per[d][: args.time_frames * 2] for d in seen]
+
+    def run_tracking():
+        for seq in seqs:
+            tracking.reset()
+            for f in seq:
+                tracking.detect(f[2])
+
+    methods = {"pair": lambda: [pair.raw(f[2]) for f in timed],
+               "plain": lambda: [plain.detectMarkers(f[2]) for f in timed],
+               "authors": lambda: [authors.detect(f[2]) for f in timed],
+               "fused": lambda: [fused.detect(f[2]) for f in timed],
+               "fused_2win": lambda: [fused2.detect(f[2]) for f in timed],
+               "pair_seen": lambda: [pair.raw(f[2]) for s in seqs for f in s],
+               "fused_seen": lambda: [fused.detect(f[2]) for s in seqs for f in s],
+               "tracking": run_tracking}
+    n = {k: (len(timed) if k in ("pair", "plain", "authors", "fused", "fused_2win")
+             else sum(len(s) for s in seqs)) for k in methods}
+    for fn in methods.values():  # warm-up
+        fn()
+    times = {k: [] for k in methods}
+    for _ in range(args.rounds):
+        for k, fn in methods.items():
+            t0 = time.perf_counter()
+            fn()
+            times[k].append((time.perf_counter() - t0) / n[k])
+    med = {k: statistics.median(v) for k, v in times.items()}
+    try:
+        import os
+
+        load = os.getloadavg()[0]
+    except OSError:
+        load = float("nan")
+    print(f"Table-1 renders (experiments/table1.toml: {exp.n_frames()} frames x {len(per)} distances "
+          f"{min(per):g}-{max(per):g} m, {exp.n_spp()} spp, realistic pipeline), 960x720; cv2 {cv2.__version__}, "
+          f"threads {cv2.getNumThreads()}, load average {load:.1f}")
+    print(f"timed: {len(timed)} frames ({args.time_frames} per distance), {args.rounds} rounds, median of the "
+          f"per-round mean; 'seen': {sum(len(s) for s in seqs)} frames at {len(seqs)} distances with the marker in view")
+    print(f"{'method':12s} {'ms/frame':>9s} {'pair / it':>10s}")
+    for k in ("pair", "plain", "authors", "fused_2win", "fused"):
+        print(f"{k:12s} {med[k] * 1e3:9.2f} {med['pair'] / med[k]:10.2f}")
+    print(f"{'pair (seen)':12s} {med['pair_seen'] * 1e3:9.2f} {1.0:10.2f}")
+    print(f"{'fused (seen)':12s} {med['fused_seen'] * 1e3:9.2f} {med['pair_seen'] / med['fused_seen']:10.2f}")
+    print(f"{'tracking':12s} {med['tracking'] * 1e3:9.2f} {med['pair_seen'] / med['tracking']:10.2f}")
+    print()
+    print(f"recall on all {len(frames)} frames (strict corners):")
+    print(f"{'detector':12s} {'frames':>12s} {'markers>=40px':>14s} {'false':>6s}")
+    for k, (fo, fv, mo, mv, fp) in rec.items():
+        print(f"{k:12s} {fo:5d}/{fv:<6d} {mo:7d}/{mv:<6d} {fp:6d}")
+    ok_speed = med["pair"] / med["fused"] >= 3.0 and med["pair_seen"] / med["tracking"] >= 10.0
+    ok_recall = rec["fused"][0] >= rec["fused_2win"][0] and rec["fused"][2] >= rec["fused_2win"][2]
+    print(f"ratio fused / pair {med['pair'] / med['fused']:.2f}x (target >= 3), tracking / pair "
+          f"{med['pair_seen'] / med['tracking']:.2f}x (target >= 10): {'met' if ok_speed else 'NOT met'}; "
+          f"recall vs the 2-window reference: {'no loss' if ok_recall else 'LOSS'}")
+    return 0
 
 
 def cra_sweep() -> int:
     """Recall of OpenCV / CRA variants on far markers; false positives on distractor frames."""
-    from mirrorbench.detect import CRADetector, CRAParams, OpenCVArucoDetector
+    from mirrorbench.detect import CRADetector, CRAParams, FusedDetector, OpenCVArucoDetector
+    from mirrorbench.detect.synthetic import background, paste_marker, square_corners_px
+    from mirrorbench.optics import CameraModel, CameraMount, MirrorModel
 
     cam = CameraModel.tello()
     geom = MirrorModel().geometry(CameraMount())
     floor = background(level=200, noise=3, gradient=5)
-    variants = {"paper": CRAParams(), "authors": CRAParams(diagonal_test="authors"),
+    variants = {"paper": CRAParams(), "authors rule": CRAParams(diagonal_test="authors"),
+                "authors (preset)": CRAParams.authors(),
                 "paper+eps_fallback": CRAParams(approx_eps_fallback=(0.02, 0.03))}
     ocv = OpenCVArucoDetector(cam, geom)
     cras = {k: CRADetector(cam, geom, params=v) for k, v in variants.items()}
@@ -143,8 +304,9 @@ def rendered_corner_errors(distances=(0.7, 1.0, 2.8, 3.2, 3.6, 4.2), spp: int = 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--rounds", type=int, default=7)
-    ap.add_argument("--frames", type=int, default=60)
+    ap.add_argument("--rounds", type=int, default=5)
+    ap.add_argument("--time-frames", type=int, default=4, help="frames per distance in the timing")
+    ap.add_argument("--quiet", action="store_true", help="no progress bar")
     ap.add_argument("--cra-sweep", action="store_true", help="CRA variants' recall instead of speed")
     ap.add_argument("--rendered", action="store_true", help="corner errors on rendered frames instead of speed")
     args = ap.parse_args(argv)
@@ -152,55 +314,7 @@ def main(argv=None) -> int:
         return cra_sweep()
     if args.rendered:
         return rendered_corner_errors()
-
-    cam = CameraModel.tello()
-    geom = MirrorModel().geometry(CameraMount())
-    frames, views = make_frames(args.frames)
-    plain = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_5X5_50),
-                                    cv2.aruco.DetectorParameters())
-    fused = FusedDetector(cam, geom)
-    tracking = FusedDetector(cam, geom, tracking=True)
-    opencv_only = FusedDetector(cam, geom, use_cra=False)
-
-    def found_plain(f):
-        _, ids, _ = plain.detectMarkers(f)
-        return ids is not None and 35 in ids.ravel()
-
-    def found_fused(det):
-        return lambda f: det.best(det.detect(f)) is not None
-
-    methods = {"plain": found_plain, "fused": found_fused(fused),
-               "fused_tracking": found_fused(tracking), "opencv_only": found_fused(opencv_only)}
-    times = {k: [] for k in methods}
-    hits = {k: 0 for k in methods}
-    for fn in methods.values():  # warm-up (and kernel caches)
-        fn(frames[0])
-    for r in range(args.rounds):
-        for name, fn in methods.items():
-            if name == "fused_tracking":
-                tracking.reset()
-            t0 = time.perf_counter()
-            ok = [fn(f) for f in frames]
-            times[name].append((time.perf_counter() - t0) / len(frames))
-            if r == 0:
-                hits[name] = sum(ok)
-    med = {k: statistics.median(v) for k, v in times.items()}
-    print(f"frames 960x720, {len(frames)} per round, {args.rounds} rounds (median), "
-          f"cv2 {cv2.__version__}, threads {cv2.getNumThreads()}")
-    print(f"{'method':16s} {'ms/frame':>9s} {'frames/s':>9s} {'x plain':>8s} {'found':>7s}")
-    for k in methods:
-        print(f"{k:16s} {med[k] * 1e3:9.2f} {1.0 / med[k]:9.1f} {med['plain'] / med[k]:8.2f} "
-              f"{hits[k]:3d}/{len(frames)}")
-    print(f"tracking gain over full-frame fused: {med['fused'] / med['fused_tracking']:.2f}x")
-    st = fused.stats
-    print(f"fused stage counts over all rounds: opencv calls {st['opencv_calls']} "
-          f"({st['opencv_time_s'] * 1e3 / max(1, st['opencv_calls']):.2f} ms each), cra calls "
-          f"{st['cra_calls']} ({st['cra_time_s'] * 1e3 / max(1, st['cra_calls']):.2f} ms each), "
-          f"frames {st['frames']}")
-    ts = tracking.stats
-    print(f"tracking: roi searches {ts['roi_searches']}, hits {ts['roi_hits']}, "
-          f"full searches {ts['full_searches']}")
-    return 0
+    return speed(args)
 
 
 if __name__ == "__main__":

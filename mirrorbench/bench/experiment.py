@@ -42,7 +42,7 @@ from mirrorbench.config.schema import apply_overrides, build, read_toml, spec
 from mirrorbench.config.scene import Scene, load_scene, scene_from_dict
 from mirrorbench.errors import ConfigError
 
-DETECTORS = ("opencv", "opencv+cra", "cra", "gt")
+DETECTORS = ("opencv", "opencv+cra", "opencv+cra_authors", "cra", "gt")
 SOLVERS = ("rpnp", "ippe_square", "sqpnp", "iterative")
 #: Mirror virtual->real conversions (a solver may be written "rpnp@paper"; default householder).
 CONVERSIONS = ("householder", "paper")

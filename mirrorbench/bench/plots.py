@@ -7,8 +7,10 @@ from pathlib import Path
 
 import numpy as np
 
-COLOURS = {"opencv+cra": "tab:blue", "opencv": "tab:orange", "cra": "tab:green", "gt": "tab:gray"}
-LABELS = {"opencv+cra": "OpenCV + CRA", "opencv": "OpenCV", "cra": "CRA alone", "gt": "exact GT corners"}
+COLOURS = {"opencv+cra": "tab:blue", "opencv": "tab:orange", "opencv+cra_authors": "tab:purple", "cra": "tab:green",
+           "gt": "tab:gray"}
+LABELS = {"opencv+cra": "OpenCV + CRA", "opencv": "OpenCV", "opencv+cra_authors": "OpenCV + CRA (authors)",
+          "cra": "CRA alone", "gt": "exact GT corners"}
 
 
 def _plt():

@@ -27,7 +27,10 @@ PAPER_TABLE1 = {
     "OpenCV": [74.82, 74.63, 73.88, 72.03, 68.44, 69.74, 72.94, 66.62, 62.29, 60.21, 45.56, 31.12,
                11.76, 2.02],
 }
-METHOD_ROWS = {"opencv+cra": "OpenCV + CRA", "opencv": "OpenCV", "cra": "CRA", "gt": "GT corners"}
+METHOD_ROWS = {"opencv+cra": "OpenCV + CRA", "opencv": "OpenCV", "opencv+cra_authors": "OpenCV + CRA (authors)",
+               "cra": "CRA", "gt": "GT corners"}
+#: Table 1 rows, in order (a run holds any subset).
+TABLE1_DETECTORS = ("opencv+cra", "opencv", "opencv+cra_authors")
 #: The camera's frame rate: the paper calls recognition "real time" above it.
 CAMERA_FPS = 30.0
 
@@ -286,7 +289,7 @@ def _table1(info, frames, poses, dets, pts, out):
 
     def layout(value):
         rows = []
-        for det in [d for d in ("opencv+cra", "opencv") if d in set(pts["detector"])]:
+        for det in [d for d in TABLE1_DETECTORS if d in set(pts["detector"])]:
             g = pts[pts["detector"] == det].set_index("distance_cm")
             rows.append({"method": METHOD_ROWS.get(det, det),
                          **{f"{d} cm": (np.nan if g.loc[d, "blind"] else g.loc[d, value]) for d in dist_cm}})
@@ -381,7 +384,7 @@ def _table1_readme(info, pts, eff, rate, views, grid, nominal, nom, cov, dist_cm
     found = None
     if "found_rate" in pts.columns:
         found = rate.copy()
-        for r_i, det in enumerate([d for d in ("opencv+cra", "opencv") if d in set(pts["detector"])]):
+        for r_i, det in enumerate([d for d in TABLE1_DETECTORS if d in set(pts["detector"])]):
             g = pts[pts["detector"] == det].set_index("distance_cm")
             for d in dist_cm:
                 found.loc[r_i, f"{d} cm"] = np.nan if g.loc[d, "blind"] else g.loc[d, "found_rate"]
@@ -451,7 +454,7 @@ def _table1_readme(info, pts, eff, rate, views, grid, nominal, nom, cov, dist_cm
 
     # Rates where visible
     vis = pts[~pts["blind"]]
-    for det in ("opencv+cra", "opencv"):
+    for det in TABLE1_DETECTORS:
         g = vis[vis.detector == det]
         if len(g):
             L.append(f"- {METHOD_ROWS[det]}: where the marker is visible, mean detection rate "

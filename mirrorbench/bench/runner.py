@@ -86,7 +86,9 @@ class GroundTruthDetector:
 
 def make_detector(name: str, camera, geometry, marker=None):
     """Detector by experiment name: ``opencv`` (OpenCV ArUco in both views), ``opencv+cra`` (the
-    fused coarse-to-fine detector, CRA when OpenCV misses), ``cra`` (CRA alone), ``gt``."""
+    fused coarse-to-fine detector, CRA when OpenCV misses), ``opencv+cra_authors`` (the authors'
+    loop: OpenCV on the split-and-flipped frame, then their CRA on the whole frame,
+    :class:`mirrorbench.detect.authors.AuthorsDetector`), ``cra`` (CRA alone), ``gt``."""
     if name == "gt":
         return GroundTruthDetector()
     from mirrorbench import detect
@@ -95,6 +97,10 @@ def make_detector(name: str, camera, geometry, marker=None):
         return detect.FusedDetector(camera, mirror_geometry=geometry, use_cra=False, marker=marker)
     if name == "opencv+cra":
         return detect.FusedDetector(camera, mirror_geometry=geometry, use_cra=True, marker=marker)
+    if name == "opencv+cra_authors":
+        from mirrorbench.detect.authors import AuthorsDetector
+
+        return AuthorsDetector(camera, mirror_geometry=geometry, marker=marker)
     if name == "cra":
         return detect.CRADetector(camera, mirror_geometry=geometry, marker=marker)
     raise InputError(f"unknown detector {name!r}")

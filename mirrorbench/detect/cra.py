@@ -10,35 +10,56 @@ as default (DESIGN.md, "facts from the authors' code"):
 4. ``cv2.approxPolyDP`` with eps = ``approx_eps_frac`` x perimeter;
 5. keep 4-vertex contours with area/perimeter in (``ap_ratio_min``, ``ap_ratio_max``), perimeter
    in (``perimeter_min_px``, ``perimeter_max_px``), bounding box strictly inside the image, and
-   diagonals of similar length: the paper's rule |d1 - d2| / max(d1, d2) <= ``diag_tol``, or
-   (``diagonal_test='authors'``) the authors' code's test sqrt(|a^2 - b^2|) / max(a, b) <=
-   ``authors_tol`` on two adjacent edge vectors' lengths a, b (their threshold is not public).
+   "diagonals of similar length" (``diagonal_test``):
 
-Resolution: the pixel thresholds (perimeter, area/perimeter, kernel) are quoted for a 960 px
-wide frame and scale linearly with the frame width (perimeter and area/perimeter are lengths).
+   - ``'paper'`` (default, what the paper says): the two diagonals' lengths d1, d2 satisfy
+     |d1 - d2| / max(d1, d2) <= ``diag_tol``;
+   - ``'authors'`` (what their code runs): the edge vectors a = v0 - v1 and b = v3 - v2 of the
+     approximated quad (two OPPOSITE edges), la = sqrt(|ax^2 - ay^2|), lb likewise, accepted when
+     |la - lb| < ``authors_threshold_px`` (30 px at 960 px width: an absolute threshold).
 
-Beyond the paper (documented additions, each can be switched off):
+Resolution: the pixel thresholds (perimeter, area/perimeter, kernel, the authors' 30 px) are
+quoted for a 960 px wide frame and scale linearly with the frame width (perimeter and
+area/perimeter are lengths).
+
+Two code paths (:class:`CRAParams`):
+
+- the default (``region='views'``): the five steps on each view region (the mirror view flipped,
+  each with its own Otsu threshold), the area/perimeter and bounding-box tests on the
+  approximated quad, then the project's additions below; the best-scored quads are reported;
+- :meth:`CRAParams.authors`: the authors' whole code path (``region='frame'``): the five steps
+  once on the WHOLE, unflipped frame (one Otsu threshold), a 3-channel frame converted as they
+  convert the RGB frame djitellopy delivers (``gray_conversion='authors'``: ``COLOR_BGR2RGB``
+  then ``COLOR_BGR2GRAY``; on an RGB array the two swaps cancel and the result is the standard
+  luma 0.299 R + 0.587 G + 0.114 B), the tests on the RAW contour (``measure_on='contour'``:
+  its area, its perimeter, its bounding box), their opposite-edge rule, the LAST passing contour
+  in findContours order (``select='last'``, no ranking), the view decided from that quad's first
+  vertex (row > H // 2: forward, < H // 2: mirror, = H // 2: neither, as in their code), its
+  corners as approxPolyDP returns them (integer pixels, no refinement) put in order by their
+  pose code's sort (``corner_order='authors'``, see :func:`authors_corner_order`), and none of
+  the additions below.
+
+Beyond the paper (documented additions of the default path, each can be switched off):
 
 - ``approx_eps_fallback`` (off by default, e.g. ``(0.02, 0.03)``): when eps = 1 % leaves more
   than 4 vertices (a blurred marker's rounded corners give an octagon), retry with these;
-
-- false-quad rejection: the quad must be convex, and its border ring (the outer cell ring,
-  sampled through the quad's homography) must be darker than the quiet zone just outside by
-  ``min_border_contrast`` (fraction of the gray range), else it is not a black-bordered marker;
-  and its 5x5 data cells must not be uniform: their 10-90 % spread must reach
-  ``min_interior_spread`` of that border contrast (rejects solid dark quads: shadows, boxes);
+- false-quad rejection (``verify``): the quad must be convex (``require_convex``), and its border
+  ring (the outer cell ring, sampled through the quad's homography) must be darker than the
+  quiet zone just outside by ``min_border_contrast`` (fraction of the gray range), else it is not
+  a black-bordered marker; and its 5x5 data cells must not be uniform: their 10-90 % spread must
+  reach ``min_interior_spread`` of that border contrast (rejects solid dark quads: shadows, boxes);
 - corner refinement (``refine_corners``): the contour's vertices sit on boundary pixels of
   the closed binary image (up to ~2 px off); ``cv2.cornerSubPix`` on the gray image with a
   half-window of ``refine_win_frac`` of the shortest side's cell (3..6 px, as
   OpenCV's ``relativeCornerRefinmentWinSize``), then (``edge_refine``, cells >= 3 px) the
   edge-line fit of :mod:`mirrorbench.detect.refine`, as for OpenCV detections moves them to the sub-pixel corner;
-- corner order: CRA quads carry no ID. When the quad is large enough (>= ``decode_min_cell_px``
-  px per cell) its 5x5 bits are sampled and looked up in the dictionary: a match with the outer
-  ID fixes the rotation (and a match with any OTHER ID rejects the quad). Otherwise the order
-  comes from the rig's geometry prior: in the view image (the mirror view flipped) the printed
-  top faces away from the drone, i.e. up in the image (``top_direction``), so TL is the corner
-  whose top edge's outward normal is nearest ``top_direction``, and TL -> TR -> BR -> BL runs
-  clockwise on screen.
+- corner order (``corner_order='prior'``): CRA quads carry no ID. When the quad is large enough
+  (>= ``decode_min_cell_px`` px per cell) its 5x5 bits are sampled and looked up in the
+  dictionary: a match with the outer ID fixes the rotation (and a match with any OTHER ID rejects
+  the quad). Otherwise the order comes from the rig's geometry prior: in the view image (the
+  mirror view flipped) the printed top faces away from the drone, i.e. up in the image
+  (``top_direction``), so TL is the corner whose top edge's outward normal is nearest
+  ``top_direction``, and TL -> TR -> BR -> BL runs clockwise on screen.
 """
 
 from __future__ import annotations
@@ -56,9 +77,23 @@ from mirrorbench.errors import InputError
 from mirrorbench.markers.nested import CELLS, NestedMarker, aruco_dictionary
 
 
+_CHOICES = {
+    "diagonal_test": ("paper", "authors"),
+    "region": ("views", "frame"),
+    "gray_conversion": ("bgr", "authors"),
+    "measure_on": ("approx", "contour"),
+    "select": ("best", "last"),
+    "corner_order": ("prior", "authors"),
+}
+
+
 @dataclass(frozen=True)
 class CRAParams:
-    """CRA thresholds (authors' values as defaults; pixels of a 960 px wide frame)."""
+    """CRA thresholds and code-path switches (pixels of a 960 px wide frame; see the module notes).
+
+    The default is the paper's rule with the project's additions; :meth:`authors` is the authors'
+    code path exactly.
+    """
 
     close_kernel_px: int = 4
     approx_eps_frac: float = 0.01
@@ -69,9 +104,16 @@ class CRAParams:
     perimeter_max_px: float = 1000.0
     diagonal_test: str = "paper"
     diag_tol: float = 0.2
-    authors_tol: float = 0.8
+    authors_threshold_px: float = 30.0
+    # code path
+    region: str = "views"
+    gray_conversion: str = "bgr"
+    measure_on: str = "approx"
+    select: str = "best"
+    corner_order: str = "prior"
     # additions (see module notes)
     require_convex: bool = True
+    verify: bool = True
     min_border_contrast: float = 0.15
     min_interior_spread: float = 0.2
     decode_min_cell_px: float = 3.0
@@ -83,12 +125,31 @@ class CRAParams:
     edge_refine: bool = True
 
     def __post_init__(self):
-        if self.diagonal_test not in ("paper", "authors"):
-            raise InputError(f"CRAParams.diagonal_test must be 'paper' or 'authors', got {self.diagonal_test!r}")
+        for name, allowed in _CHOICES.items():
+            if getattr(self, name) not in allowed:
+                raise InputError(f"CRAParams.{name} must be one of {allowed}, got {getattr(self, name)!r}")
         if self.close_kernel_px < 1:
             raise InputError(f"CRAParams.close_kernel_px must be >= 1, got {self.close_kernel_px}")
         if not (0 < self.perimeter_min_px < self.perimeter_max_px):
             raise InputError("CRAParams: need 0 < perimeter_min_px < perimeter_max_px")
+        if not self.authors_threshold_px > 0:
+            raise InputError(f"CRAParams.authors_threshold_px must be > 0, got {self.authors_threshold_px}")
+        if self.max_candidates < 1:
+            raise InputError(f"CRAParams.max_candidates must be >= 1, got {self.max_candidates}")
+
+    @classmethod
+    def authors(cls, **overrides) -> "CRAParams":
+        """The authors' CRA code path as their code runs it (DESIGN.md): whole unflipped frame,
+        their colour conversion, raw-contour tests, their opposite-edge rule with the absolute
+        30 px threshold, the last passing contour, the view from its first vertex, their corner
+        sort, no refinement and no extra rejection. ``overrides`` replace single fields."""
+        base = dict(region="frame", gray_conversion="authors", measure_on="contour",
+                    diagonal_test="authors", authors_threshold_px=30.0, select="last",
+                    corner_order="authors", require_convex=False, verify=False,
+                    refine_corners=False, edge_refine=False, approx_eps_fallback=(),
+                    max_candidates=1)
+        base.update(overrides)
+        return cls(**base)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -98,15 +159,50 @@ def _quad_perimeter(q: np.ndarray) -> float:
     return float(np.linalg.norm(q - np.roll(q, -1, axis=0), axis=1).sum())
 
 
-def diagonal_ok(quad: np.ndarray, params: CRAParams) -> bool:
-    """The 'diagonals of similar length' test on a (4, 2) quad (paper's or authors' variant)."""
+def diagonal_ok(quad: np.ndarray, params: CRAParams, scale: float = 1.0) -> bool:
+    """The 'diagonals of similar length' test on a (4, 2) quad in approxPolyDP's vertex order.
+
+    ``'paper'``: |d1 - d2| <= ``diag_tol`` x max(d1, d2) for the diagonals v0-v2, v1-v3.
+    ``'authors'``: a = v0 - v1, b = v3 - v2 (opposite edges), sqrt(|ax^2 - ay^2|) and
+    sqrt(|bx^2 - by^2|) differ by less than ``authors_threshold_px`` x ``scale`` pixels.
+    """
+    q = np.asarray(quad, dtype=np.float64).reshape(4, 2)
     if params.diagonal_test == "paper":
-        d1 = np.linalg.norm(quad[2] - quad[0])
-        d2 = np.linalg.norm(quad[3] - quad[1])
-        return abs(d1 - d2) <= params.diag_tol * max(d1, d2, 1e-9)
-    a = np.linalg.norm(quad[1] - quad[0])
-    b = np.linalg.norm(quad[2] - quad[1])
-    return np.sqrt(abs(a * a - b * b)) <= params.authors_tol * max(a, b, 1e-9)
+        d1 = np.linalg.norm(q[2] - q[0])
+        d2 = np.linalg.norm(q[3] - q[1])
+        return bool(abs(d1 - d2) <= params.diag_tol * max(d1, d2, 1e-9))
+    a = q[0] - q[1]
+    b = q[3] - q[2]
+    la = np.sqrt(abs(a[0] ** 2 - a[1] ** 2))
+    lb = np.sqrt(abs(b[0] ** 2 - b[1] ** 2))
+    return bool(abs(la - lb) < params.authors_threshold_px * scale)
+
+
+def authors_corner_order(quad: np.ndarray, view: str) -> np.ndarray:
+    """The authors' corner sort for an ID-less quad (their pose code), frame pixels (4, 2).
+
+    Forward view: the two vertices with the smallest row first, by column ascending, then the
+    other two by column descending. Mirror view (the unflipped frame): the same with the two
+    LARGEST rows first. For a floor marker whose printed top faces away from the drone this is
+    TL, TR, BR, BL of the printed marker in both views (sorts are stable).
+    """
+    q = np.asarray(quad, dtype=np.float64).reshape(4, 2)
+    key = q[:, 1] if view == "forward" else -q[:, 1]
+    q = q[np.argsort(key, kind="stable")]
+    first = q[:2][np.argsort(q[:2, 0], kind="stable")]
+    last = q[2:][np.argsort(-q[2:, 0], kind="stable")]
+    return np.concatenate([first, last])
+
+
+def gray_for(image, params: CRAParams, expected_size=None, source: str = "image") -> np.ndarray:
+    """Validated uint8 gray frame for CRA: ``'bgr'`` converts a 3-channel frame as BGR;
+    ``'authors'`` applies ``COLOR_BGR2RGB`` then ``COLOR_BGR2GRAY`` to the array as given (the
+    authors' two calls on the RGB frame djitellopy delivers). Gray frames pass unchanged."""
+    if (params.gray_conversion == "authors" and isinstance(image, np.ndarray) and image.ndim == 3
+            and image.shape[2] in (3, 4) and image.dtype == np.uint8):
+        swapped = cv2.cvtColor(np.ascontiguousarray(image[:, :, :3]), cv2.COLOR_BGR2RGB)
+        image = cv2.cvtColor(swapped, cv2.COLOR_BGR2GRAY)
+    return to_gray(image, expected_size, source)
 
 
 def order_clockwise(quad: np.ndarray) -> np.ndarray:
@@ -127,7 +223,11 @@ def rotate_to_top(quad_cw: np.ndarray, top_direction=(0.0, -1.0)) -> np.ndarray:
 
 
 class CRADetector:
-    """The contour recognition algorithm on each view (mirror view flipped), outer quads only.
+    """The contour recognition algorithm: outer-marker quads without IDs.
+
+    Default (``params.region='views'``): on each view (mirror view flipped). With
+    ``CRAParams.authors()`` (``region='frame'``): once on the whole unflipped frame, as the
+    authors' code runs it (see the module notes).
 
     Parameters
     ----------
@@ -148,44 +248,98 @@ class CRADetector:
         self.stats = {"calls": 0, "contours": 0, "quads": 0, "time_s": 0.0}
 
     # ------------------------------------------------------------------ steps 1-5
-    def candidate_quads(self, img: np.ndarray) -> list[np.ndarray]:
-        """The paper's five steps on a view image: (4, 2) float quads passing step 5's filter."""
-        p, s = self.params, self.scale
+    def _contours(self, img: np.ndarray):
+        """Steps 1-3: Otsu (inverted), close, ``findContours(RETR_LIST, CHAIN_APPROX_SIMPLE)``."""
         _, binary = cv2.threshold(img, 0, 255, cv2.THRESH_BINARY_INV | cv2.THRESH_OTSU)
         closed = cv2.morphologyEx(binary, cv2.MORPH_CLOSE, self._kernel)
         contours, _ = cv2.findContours(closed, cv2.RETR_LIST, cv2.CHAIN_APPROX_SIMPLE)
-        self.stats["contours"] += len(contours)
-        h, w = img.shape
+        return contours
+
+    def _approx(self, c, per: float):
+        p = self.params
+        for eps in (p.approx_eps_frac,) + tuple(p.approx_eps_fallback):
+            approx = cv2.approxPolyDP(c, eps * per, True)
+            if len(approx) <= 4:
+                break
+        return approx
+
+    def _stage(self, c, approx, per: float, shape) -> str:
+        """Which of step 5's tests a contour with ``approx`` (4 vertices) fails first, or 'pass'."""
+        p, s = self.params, self.scale
+        h, w = shape
         pmin, pmax = p.perimeter_min_px * s, p.perimeter_max_px * s
         rmin, rmax = p.ap_ratio_min * s, p.ap_ratio_max * s
+        raw = p.measure_on == "contour"
+        shape_c = c if raw else approx
+        per_s = per if raw else cv2.arcLength(approx, True)
+        if not pmin < per_s < pmax:
+            return "perimeter"
+        if not rmin < cv2.contourArea(shape_c) / per_s < rmax:
+            return "area/perimeter"
+        x, y, bw, bh = cv2.boundingRect(shape_c)
+        if x <= 0 or y <= 0 or x + bw >= w or y + bh >= h:
+            return "bounding box"
+        if p.require_convex and not cv2.isContourConvex(approx):
+            return "convex"
+        if not diagonal_ok(approx.reshape(4, 2), p, s):
+            return "diagonals"
+        return "pass"
+
+    def candidate_quads(self, img: np.ndarray) -> list[np.ndarray]:
+        """The paper's five steps on a gray image: (4, 2) float quads (approxPolyDP's vertices, in
+        its order) passing step 5's filter, in findContours order."""
+        p, s = self.params, self.scale
+        contours = self._contours(img)
+        self.stats["contours"] += len(contours)
+        pmin, pmax = p.perimeter_min_px * s, p.perimeter_max_px * s
         out = []
         for c in contours:
             if len(c) < 4:
                 continue
             per = cv2.arcLength(c, True)
-            if not pmin < per < pmax:
+            if not pmin < per < pmax:  # the raw perimeter bounds both variants' perimeters
                 continue
-            for eps in (p.approx_eps_frac,) + tuple(p.approx_eps_fallback):
-                approx = cv2.approxPolyDP(c, eps * per, True)
-                if len(approx) <= 4:
-                    break
-            if len(approx) != 4:
+            approx = self._approx(c, per)
+            if len(approx) != 4 or self._stage(c, approx, per, img.shape) != "pass":
                 continue
-            area = cv2.contourArea(approx)
-            per4 = cv2.arcLength(approx, True)
-            if not (per4 > 0 and rmin < area / per4 < rmax and pmin < per4 < pmax):
-                continue
-            x, y, bw, bh = cv2.boundingRect(approx)
-            if x <= 0 or y <= 0 or x + bw >= w or y + bh >= h:
-                continue
-            if p.require_convex and not cv2.isContourConvex(approx):
-                continue
-            q = approx.reshape(4, 2).astype(np.float64)
-            if not diagonal_ok(q, p):
-                continue
-            out.append(q)
+            out.append(approx.reshape(4, 2).astype(np.float64))
         self.stats["quads"] += len(out)
         return out
+
+    def contour_census(self, image, quad_px: np.ndarray, view: str) -> dict:
+        """What this CRA makes of a marker whose outer corners are ``quad_px`` (frame pixels, e.g.
+        the ground truth) in ``view``: the contour that outlines it in the binarization this CRA
+        uses (the whole frame, or the view image), its approxPolyDP vertex count and the first
+        step-5 test it fails (``stage``: 'pass', 'vertices', 'perimeter', 'area/perimeter',
+        'bounding box', 'convex', 'diagonals', or 'no contour' when no contour's bounding box
+        is within max(3 px, 15 % of the side) of the marker's). A diagnostic: detection never
+        sees the ground truth."""
+        gray = gray_for(image, self.params, (self.camera.width, self.camera.height))
+        q = np.asarray(quad_px, dtype=np.float64).reshape(4, 2)
+        if self.params.region == "frame":
+            img = gray
+        else:
+            region = self.layout.region(view)
+            if region is None:
+                return {"vertices": -1, "stage": "no contour"}
+            img = np.ascontiguousarray(region.crop(gray))
+            q = region.from_frame(q)
+        lo, hi = q.min(axis=0), q.max(axis=0)
+        side = float(np.linalg.norm(q - np.roll(q, -1, axis=0), axis=1).mean())
+        tol = max(3.0, 0.15 * side)
+        best, best_d = None, np.inf
+        for c in self._contours(img):
+            x, y, bw, bh = cv2.boundingRect(c)
+            d = max(abs(x - lo[0]), abs(y - lo[1]), abs(x + bw - 1 - hi[0]), abs(y + bh - 1 - hi[1]))
+            if d <= tol and d < best_d:
+                best, best_d = c, d
+        if best is None:
+            return {"vertices": -1, "stage": "no contour"}
+        per = cv2.arcLength(best, True)
+        approx = self._approx(best, per)
+        if len(approx) != 4:
+            return {"vertices": int(len(approx)), "stage": "vertices"}
+        return {"vertices": 4, "stage": self._stage(best, approx, per, img.shape)}
 
     # ------------------------------------------------------------------ verification and order
     def _cells(self, img: np.ndarray, quad_cw: np.ndarray, px: int = 6) -> np.ndarray:
@@ -238,38 +392,90 @@ class CRADetector:
         moved = np.linalg.norm(refined - quad, axis=1) <= max(3.0, 0.75 * cell)
         return np.where(moved[:, None], refined, quad)
 
+    def _finish(self, gray: np.ndarray, img, region: ViewRegion, quad: np.ndarray,
+                check_owner: bool = True) -> Detection | None:
+        """Refine, verify and order one candidate quad of ``region``'s view image ``img`` (a
+        callable returning it, built on first use); None when rejected."""
+        p = self.params
+        idx, score = None, 0.0
+        if p.refine_corners or p.verify:
+            view_img = img()
+            if p.refine_corners:
+                quad = self._refine(view_img, quad)
+            if p.verify:
+                res = self.verify_and_order(view_img, quad)
+                if res is None:
+                    return None
+                quad, idx, score = res
+        if not p.verify and p.corner_order == "prior":
+            quad = rotate_to_top(order_clockwise(quad), p.top_direction)
+        frame_q = region.to_frame(quad)
+        if check_owner and not self.layout.owns(region.view, frame_q):
+            return None
+        if p.refine_corners:
+            frame_q = maybe_edge_refine(gray, frame_q, p.edge_refine)
+        if p.corner_order == "authors":
+            frame_q = authors_corner_order(frame_q, region.view)
+        return Detection(view=region.view, marker="outer", id=idx, corners_px=frame_q, method="cra",
+                         score=score)
+
     # ------------------------------------------------------------------ detection
     def detect_region(self, gray: np.ndarray, region: ViewRegion) -> list[Detection]:
-        """CRA in one view region of a validated gray frame; best-scored quads first."""
+        """CRA in one view region of a validated gray frame (the view image's own Otsu
+        threshold); best-scored quads first (``select='last'``: the last passing one only)."""
         h, w = region.shape
         if h < 8 or w < 8:
             return []
         img = np.ascontiguousarray(region.crop(gray))
         t0 = time.perf_counter()
-        found = []
-        for quad in self.candidate_quads(img):
-            if self.params.refine_corners:
-                quad = self._refine(img, quad)
-            res = self.verify_and_order(img, quad)
-            if res is None:
-                continue
-            q, idx, score = res
-            frame_q = region.to_frame(q)
-            if not self.layout.owns(region.view, frame_q):
-                continue
-            if self.params.refine_corners:
-                frame_q = maybe_edge_refine(gray, frame_q, self.params.edge_refine)
-            found.append(Detection(view=region.view, marker="outer", id=idx, corners_px=frame_q,
-                                   method="cra", score=score))
+        quads = self.candidate_quads(img)
+        if self.params.select == "last":
+            quads = quads[-1:]
+        found = [d for d in (self._finish(gray, lambda: img, region, q) for q in quads) if d is not None]
         found = _drop_duplicates(found)
-        found.sort(key=lambda d: -d.score)
+        if self.params.select == "best":
+            found.sort(key=lambda d: -d.score)
+        self.stats["time_s"] += time.perf_counter() - t0
+        self.stats["calls"] += 1
+        return found[: self.params.max_candidates]
+
+    def detect_frame(self, gray: np.ndarray) -> list[Detection]:
+        """CRA once on the whole unflipped frame (``region='frame'``, the authors' way): one Otsu
+        threshold; a quad's view is decided from its first vertex's row against H // 2."""
+        t0 = time.perf_counter()
+        half = gray.shape[0] // 2
+        quads = self.candidate_quads(gray)
+        if self.params.select == "last":
+            quads = quads[-1:]
+        found = []
+        for q in quads:
+            y0 = q[0, 1]
+            view = "forward" if y0 > half else "mirror" if y0 < half else None
+            region = self.layout.region(view) if view else None
+            if region is None:
+                continue  # the first vertex on row H // 2 (their code takes neither branch), or no such view
+            crop = []
+
+            def img(region=region, crop=crop):
+                if not crop:
+                    crop.append(np.ascontiguousarray(region.crop(gray)))
+                return crop[0]
+
+            d = self._finish(gray, img, region, region.from_frame(q), check_owner=False)
+            if d is not None:
+                found.append(d)
+        if self.params.select == "best":
+            found = sorted(_drop_duplicates(found), key=lambda d: -d.score)
         self.stats["time_s"] += time.perf_counter() - t0
         self.stats["calls"] += 1
         return found[: self.params.max_candidates]
 
     def detect(self, image) -> list[Detection]:
-        """CRA quads in both views of ``image`` (uint8 gray or BGR)."""
-        gray = to_gray(image, (self.camera.width, self.camera.height))
+        """CRA quads of ``image`` (uint8 gray, or 3-channel converted per ``gray_conversion``):
+        per view, or on the whole frame with ``region='frame'``."""
+        gray = gray_for(image, self.params, (self.camera.width, self.camera.height))
+        if self.params.region == "frame":
+            return self.detect_frame(gray)
         out = []
         for region in self.layout.regions:
             out.extend(self.detect_region(gray, region))

@@ -37,9 +37,12 @@ class ArucoParams:
     and scale with the frame width).
 
     - ``adaptive_win_min/max/step`` (px): adaptive-threshold window sizes tried, min..max by
-      step. OpenCV's default (3, 23, 10) runs 3 thresholdings; (7, 23, 16) runs 2 -- window 7
-      keeps the smallest markers (about 3 px cells), window 23 the large ones -- and saves a
-      third of the time (see ``experiments/perf/detect_speed.py``).
+      step. OpenCV's default (3, 23, 10) runs 3 thresholdings, each a full pass of candidate
+      search; the default here is ONE window of 9 px: on the Table-1 renders
+      (``experiments/table1.toml``, 272 frames at 0.7-4.2 m) it found as many markers as the
+      earlier two windows (7, 23) -- 115 vs 114 of 192 frames with the marker in view, 113 vs
+      112 of the 144 markers >= 40 px -- and on a synthetic sweep of 30-330 px markers, 3 gray
+      levels, blur 0-2 px, 154 vs 155 of 180, at half the cost (``experiments/perf/detect_speed.py``).
     - ``adaptive_constant``: subtracted from the local mean before thresholding (OpenCV: 7).
     - ``min_perimeter_px``: smallest marker perimeter looked for. It is converted to OpenCV's
       ``minMarkerPerimeterRate`` relative to each region's larger side, so a crop (view region,
@@ -65,9 +68,9 @@ class ArucoParams:
     """
 
     dictionary: str = "DICT_5X5_50"
-    adaptive_win_min: int = 7
-    adaptive_win_max: int = 23
-    adaptive_win_step: int = 16
+    adaptive_win_min: int = 9
+    adaptive_win_max: int = 9
+    adaptive_win_step: int = 10
     adaptive_constant: float = 7.0
     min_perimeter_px: float = 28.8
     max_perimeter_rate: float = 4.0
@@ -91,16 +94,22 @@ class ArucoParams:
         if self.min_perimeter_px <= 0:
             raise InputError(f"ArucoParams.min_perimeter_px must be > 0, got {self.min_perimeter_px}")
 
-    def opencv_parameters(self, region_max_side: int, scale: float = 1.0) -> cv2.aruco.DetectorParameters:
+    def opencv_parameters(self, region_max_side: int, scale: float = 1.0, min_perimeter_px: float | None = None,
+                          max_perimeter_px: float | None = None) -> cv2.aruco.DetectorParameters:
         """``DetectorParameters`` for a region whose larger side is ``region_max_side`` px, in a
-        frame ``scale`` = width / 960 times the reference width."""
+        frame ``scale`` = width / 960 times the reference width. ``min_perimeter_px`` /
+        ``max_perimeter_px`` (frame pixels, not scaled) replace the perimeter bounds for one
+        search (the nested-marker passes of :class:`FusedDetector`)."""
         p = cv2.aruco.DetectorParameters()
         p.adaptiveThreshWinSizeMin = int(self.adaptive_win_min)
         p.adaptiveThreshWinSizeMax = int(self.adaptive_win_max)
         p.adaptiveThreshWinSizeStep = int(self.adaptive_win_step)
         p.adaptiveThreshConstant = float(self.adaptive_constant)
-        p.minMarkerPerimeterRate = float(min(4.0, self.min_perimeter_px * scale / max(1, region_max_side)))
-        p.maxMarkerPerimeterRate = float(self.max_perimeter_rate)
+        side = max(1, region_max_side)
+        pmin = self.min_perimeter_px * scale if min_perimeter_px is None else float(min_perimeter_px)
+        p.minMarkerPerimeterRate = float(min(4.0, pmin / side))
+        p.maxMarkerPerimeterRate = float(self.max_perimeter_rate if max_perimeter_px is None
+                                         else min(self.max_perimeter_rate, max_perimeter_px / side))
         p.cornerRefinementMethod = _REFINE[self.corner_refinement]
         p.cornerRefinementWinSize = int(self.corner_refinement_win)
         if hasattr(p, "relativeCornerRefinmentWinSize"):
@@ -170,26 +179,33 @@ class OpenCVArucoDetector:
         self._detectors: dict[int, cv2.aruco.ArucoDetector] = {}
         self.stats = {"calls": 0, "pixels": 0, "time_s": 0.0}
 
-    def _detector(self, max_side: int) -> cv2.aruco.ArucoDetector:
-        det = self._detectors.get(max_side)
+    def _detector(self, max_side: int, min_perimeter_px=None, max_perimeter_px=None) -> cv2.aruco.ArucoDetector:
+        key = (max_side, None if min_perimeter_px is None else round(float(min_perimeter_px), 1),
+               None if max_perimeter_px is None else round(float(max_perimeter_px), 1))
+        det = self._detectors.get(key)
         if det is None:
             if len(self._detectors) > 64:  # tracking ROIs vary in size: keep the cache small
                 self._detectors.clear()
-            det = cv2.aruco.ArucoDetector(self._dictionary, self.params.opencv_parameters(max_side, self.scale))
-            self._detectors[max_side] = det
+            det = cv2.aruco.ArucoDetector(self._dictionary, self.params.opencv_parameters(
+                max_side, self.scale, key[1], key[2]))
+            self._detectors[key] = det
         return det
 
-    def detect_region(self, gray: np.ndarray, region: ViewRegion) -> list[Detection]:
+    def detect_region(self, gray: np.ndarray, region: ViewRegion, min_perimeter_px: float | None = None,
+                      max_perimeter_px: float | None = None, image: np.ndarray | None = None) -> list[Detection]:
         """Detect in one view region of a validated gray frame; corners in frame pixels.
 
-        Keeps only quads whose centre lies on the region's side of the split.
+        Keeps only quads whose centre lies on the region's side of the split. ``min_perimeter_px``
+        / ``max_perimeter_px`` (frame pixels) bound the marker perimeter for this search only;
+        ``image`` replaces the region's view image (same shape; e.g. masked), the refinement
+        still runs on ``gray``.
         """
         h, w = region.shape
         if h < 8 or w < 8:
             return []
-        img = region.crop(gray)
+        img = region.crop(gray) if image is None else image
         t0 = time.perf_counter()
-        corners, ids, _ = self._detector(max(h, w)).detectMarkers(img)
+        corners, ids, _ = self._detector(max(h, w), min_perimeter_px, max_perimeter_px).detectMarkers(img)
         self.stats["time_s"] += time.perf_counter() - t0
         self.stats["calls"] += 1
         self.stats["pixels"] += h * w
