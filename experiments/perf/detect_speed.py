@@ -11,9 +11,14 @@ machine is shared: each figure is the median over rounds of the mean time per fr
 - ``plain``: one such call on the frame;
 - ``authors``: :class:`AuthorsDetector` ("OpenCV + CRA (authors)");
 - ``fused``: :class:`FusedDetector` (both views, nested-marker completion, CRA where OpenCV
-  failed); ``fused_2win``: the same with the previous ArUco windows (7, 23), the recall reference;
-- ``tracking``: the fused detector with ``tracking=True`` over each distance's frame sequence
-  (the tripod's jitter), timed on the distances where the marker is in view.
+  failed, the two views on two threads); ``fused_2win``: the previous defaults (ArUco windows
+  7 and 23, one thread), the recall reference;
+- ``tracking``: the fused detector with ``tracking=True`` over each distance's 16-frame sequence
+  (the tripod's jitter), timed on the distances where the fused detector finds the marker in
+  every frame (where tracking applies), against the pair on the same frames.
+
+Wall time is what the targets use; CPU time (process time, all threads summed) is printed too:
+it is the work done, the better figure on a loaded machine.
 
 Recall: every ground-truth marker in view is scored with :func:`mirrorbench.bench.scoring.score_frame`
 (strict: corners within max(2 px, 5 % of the side)); ``frames`` = frames with a correct
@@ -111,8 +116,9 @@ class PlainPair:
         return out
 
 
-def recall(detector, frames, reset=None):
-    """(frames ok, frames with a marker, markers>=40px ok, markers>=40px, false detections)."""
+def recall(detector, frames, reset=None, per_frame=None):
+    """(frames ok, frames with a marker, markers>=40px ok, markers>=40px, false detections);
+    ``per_frame`` (a list) receives each frame's success flag."""
     from mirrorbench.bench import scoring
 
     fo = fv = mo = mv = fp = 0
@@ -125,15 +131,36 @@ def recall(detector, frames, reset=None):
         gs, ds = scoring.score_frame(dets, rows)
         vis = [i for i, r in enumerate(rows) if r["in_view"]]
         big = [i for i in vis if rows[i]["side_px"] >= 40]
+        ok = any(gs[i]["detected"] for i in vis)
         fv += bool(vis)
-        fo += any(gs[i]["detected"] for i in vis)
+        fo += ok
         mv += len(big)
         mo += sum(gs[i]["detected"] for i in big)
         fp += sum(s["false_positive"] for s in ds)
+        if per_frame is not None:
+            per_frame.append(ok)
     return fo, fv, mo, mv, fp
 
 
+def timed_rounds(methods: dict, counts: dict, rounds: int) -> tuple[dict, dict]:
+    """Median over ``rounds`` of each method's wall and CPU (process, all threads) time per frame,
+    the methods interleaved within every round."""
+    for fn in methods.values():  # warm-up
+        fn()
+    wall = {k: [] for k in methods}
+    cpu = {k: [] for k in methods}
+    for _ in range(rounds):
+        for k, fn in methods.items():
+            c0, t0 = time.process_time(), time.perf_counter()
+            fn()
+            wall[k].append((time.perf_counter() - t0) / counts[k])
+            cpu[k].append((time.process_time() - c0) / counts[k])
+    return ({k: statistics.median(v) for k, v in wall.items()}, {k: statistics.median(v) for k, v in cpu.items()})
+
+
 def speed(args) -> int:
+    import os
+
     from mirrorbench.detect import ArucoParams, FusedDetector
     from mirrorbench.detect.authors import AuthorsDetector
 
@@ -141,24 +168,26 @@ def speed(args) -> int:
     scene = exp.base_scene()
     cam, geom, marker = scene.camera_model(), scene.mirror_model().geometry(scene.camera_mount()), scene.marker_model()
     pair = PlainPair(cam, geom, marker)
-    plain = pair.det
     fused = FusedDetector(cam, geom, marker=marker)
-    fused2 = FusedDetector(cam, geom, marker=marker,
+    fused2 = FusedDetector(cam, geom, marker=marker, threads=1,
                            aruco_params=ArucoParams(adaptive_win_min=7, adaptive_win_max=23, adaptive_win_step=16))
     tracking = FusedDetector(cam, geom, marker=marker, tracking=True)
     authors = AuthorsDetector(cam, geom, marker=marker)
 
     # recall on every frame
-    rec = {"pair": recall(pair, frames), "authors": recall(authors, frames), "fused": recall(fused, frames),
-           "fused_2win": recall(fused2, frames), "tracking": recall(tracking, frames, reset=tracking.reset)}
+    ok_fused: list[bool] = []
+    rec = {"pair": recall(pair, frames), "authors": recall(authors, frames),
+           "fused": recall(fused, frames, per_frame=ok_fused), "fused_2win": recall(fused2, frames),
+           "tracking": recall(tracking, frames, reset=tracking.reset)}
 
-    # timing: the first --time-frames frames of each distance; tracking on the in-view distances
-    per = {}
-    for f in frames:
-        per.setdefault(f[0], []).append(f)
-    timed = [f for d in per for f in per[d][: args.time_frames]]
-    seen = [d for d in per if any(r["in_view"] for f in per[d] for r in f[3])]
-    seqs = [per[d][: args.time_frames * 2] for d in seen]
+    # full frames: the first --time-frames frames of each distance (blind and far ones included)
+    per: dict[float, list] = {}
+    for f, ok in zip(frames, ok_fused):
+        per.setdefault(f[0], []).append((f, ok))
+    timed = [f for d in per for f, _ in per[d][: args.time_frames]]
+    # tracking: each distance's whole sequence where the fused detector finds the marker in every frame
+    seqs = [[f for f, _ in per[d]] for d in per if all(ok for _, ok in per[d])]
+    n_seq = sum(len(s) for s in seqs)
 
     def run_tracking():
         for seq in seqs:
@@ -166,52 +195,40 @@ def speed(args) -> int:
             for f in seq:
                 tracking.detect(f[2])
 
-    methods = {"pair": lambda: [pair.raw(f[2]) for f in timed],
-               "plain": lambda: [plain.detectMarkers(f[2]) for f in timed],
-               "authors": lambda: [authors.detect(f[2]) for f in timed],
-               "fused": lambda: [fused.detect(f[2]) for f in timed],
-               "fused_2win": lambda: [fused2.detect(f[2]) for f in timed],
-               "pair_seen": lambda: [pair.raw(f[2]) for s in seqs for f in s],
-               "fused_seen": lambda: [fused.detect(f[2]) for s in seqs for f in s],
-               "tracking": run_tracking}
-    n = {k: (len(timed) if k in ("pair", "plain", "authors", "fused", "fused_2win")
-             else sum(len(s) for s in seqs)) for k in methods}
-    for fn in methods.values():  # warm-up
-        fn()
-    times = {k: [] for k in methods}
-    for _ in range(args.rounds):
-        for k, fn in methods.items():
-            t0 = time.perf_counter()
-            fn()
-            times[k].append((time.perf_counter() - t0) / n[k])
-    med = {k: statistics.median(v) for k, v in times.items()}
-    try:
-        import os
-
-        load = os.getloadavg()[0]
-    except OSError:
-        load = float("nan")
+    full = {"pair": lambda: [pair.raw(f[2]) for f in timed],
+            "plain": lambda: [pair.det.detectMarkers(f[2]) for f in timed],
+            "authors": lambda: [authors.detect(f[2]) for f in timed],
+            "fused_2win": lambda: [fused2.detect(f[2]) for f in timed],
+            "fused": lambda: [fused.detect(f[2]) for f in timed],
+            "pair@tracked": lambda: [pair.raw(f[2]) for s in seqs for f in s],
+            "fused@tracked": lambda: [fused.detect(f[2]) for s in seqs for f in s],
+            "tracking": run_tracking}
+    counts = {k: (n_seq if ("tracked" in k or k == "tracking") else len(timed)) for k in full}
+    wall, cpu = timed_rounds(full, counts, args.rounds)
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     print(f"Table-1 renders (experiments/table1.toml: {exp.n_frames()} frames x {len(per)} distances "
-          f"{min(per):g}-{max(per):g} m, {exp.n_spp()} spp, realistic pipeline), 960x720; cv2 {cv2.__version__}, "
-          f"threads {cv2.getNumThreads()}, load average {load:.1f}")
-    print(f"timed: {len(timed)} frames ({args.time_frames} per distance), {args.rounds} rounds, median of the "
-          f"per-round mean; 'seen': {sum(len(s) for s in seqs)} frames at {len(seqs)} distances with the marker in view")
-    print(f"{'method':12s} {'ms/frame':>9s} {'pair / it':>10s}")
-    for k in ("pair", "plain", "authors", "fused_2win", "fused"):
-        print(f"{k:12s} {med[k] * 1e3:9.2f} {med['pair'] / med[k]:10.2f}")
-    print(f"{'pair (seen)':12s} {med['pair_seen'] * 1e3:9.2f} {1.0:10.2f}")
-    print(f"{'fused (seen)':12s} {med['fused_seen'] * 1e3:9.2f} {med['pair_seen'] / med['fused_seen']:10.2f}")
-    print(f"{'tracking':12s} {med['tracking'] * 1e3:9.2f} {med['pair_seen'] / med['tracking']:10.2f}")
+          f"{min(per):g}-{max(per):g} m, {exp.n_spp()} spp, its realistic image pipeline), 960x720; cv2 "
+          f"{cv2.__version__}, OpenCV threads {cv2.getNumThreads()}, fused view threads {fused.threads}, "
+          f"{os.cpu_count()} CPUs, load average {load:.1f} at the end")
+    print(f"full frames: {len(timed)} ({args.time_frames} per distance, blind and far ones included); tracked: "
+          f"{n_seq} frames = the {len(seqs)} distances where the fused detector finds the marker in every frame "
+          f"({', '.join(f'{s[0][0]:g}' for s in seqs)} m); {args.rounds} interleaved rounds, median of the per-round mean")
+    print(f"{'method':14s} {'wall ms':>8s} {'pair/it':>8s} {'cpu ms':>8s} {'pair/it':>8s}")
+    for k, base in (("pair", "pair"), ("plain", "pair"), ("authors", "pair"), ("fused_2win", "pair"), ("fused", "pair"),
+                    ("pair@tracked", "pair@tracked"), ("fused@tracked", "pair@tracked"), ("tracking", "pair@tracked")):
+        print(f"{k:14s} {wall[k] * 1e3:8.2f} {wall[base] / wall[k]:8.2f} {cpu[k] * 1e3:8.2f} {cpu[base] / cpu[k]:8.2f}")
     print()
-    print(f"recall on all {len(frames)} frames (strict corners):")
+    print(f"recall on all {len(frames)} frames (strict corners: max(2 px, 5 % of the side)):")
     print(f"{'detector':12s} {'frames':>12s} {'markers>=40px':>14s} {'false':>6s}")
     for k, (fo, fv, mo, mv, fp) in rec.items():
         print(f"{k:12s} {fo:5d}/{fv:<6d} {mo:7d}/{mv:<6d} {fp:6d}")
-    ok_speed = med["pair"] / med["fused"] >= 3.0 and med["pair_seen"] / med["tracking"] >= 10.0
+    r_full, r_trk = wall["pair"] / wall["fused"], wall["pair@tracked"] / wall["tracking"]
+    ok_speed = r_full >= 3.0 and r_trk >= 10.0
     ok_recall = rec["fused"][0] >= rec["fused_2win"][0] and rec["fused"][2] >= rec["fused_2win"][2]
-    print(f"ratio fused / pair {med['pair'] / med['fused']:.2f}x (target >= 3), tracking / pair "
-          f"{med['pair_seen'] / med['tracking']:.2f}x (target >= 10): {'met' if ok_speed else 'NOT met'}; "
-          f"recall vs the 2-window reference: {'no loss' if ok_recall else 'LOSS'}")
+    print(f"ratio (wall) fused / pair {r_full:.2f}x (target >= 3), tracking / pair {r_trk:.2f}x (target >= 10): "
+          f"{'met' if ok_speed else 'NOT met'}; cpu: {cpu['pair'] / cpu['fused']:.2f}x, "
+          f"{cpu['pair@tracked'] / cpu['tracking']:.2f}x; recall vs the 2-window reference: "
+          f"{'no loss' if ok_recall else 'LOSS'}")
     return 0
 
 

@@ -64,6 +64,7 @@ Beyond the paper (documented additions of the default path, each can be switched
 
 from __future__ import annotations
 
+import threading
 import time
 from dataclasses import asdict, dataclass
 
@@ -245,12 +246,22 @@ class CRADetector:
         self._dictionary = aruco_dictionary(self.marker.dictionary)
         k = max(1, int(round(self.params.close_kernel_px * self.scale)))
         self._kernel = np.ones((k, k), np.uint8)
+        self._lock = threading.Lock()
         self.stats = {"calls": 0, "contours": 0, "quads": 0, "time_s": 0.0}
 
+    def _count(self, **kv) -> None:
+        with self._lock:
+            for k, v in kv.items():
+                self.stats[k] += v
+
     # ------------------------------------------------------------------ steps 1-5
-    def _contours(self, img: np.ndarray):
-        """Steps 1-3: Otsu (inverted), close, ``findContours(RETR_LIST, CHAIN_APPROX_SIMPLE)``."""
-        _, binary = cv2.threshold(img, 0, 255, cv2.THRESH_BINARY_INV | cv2.THRESH_OTSU)
+    def _contours(self, img: np.ndarray, threshold: float | None = None):
+        """Steps 1-3: Otsu (inverted; or the given gray ``threshold``), close,
+        ``findContours(RETR_LIST, CHAIN_APPROX_SIMPLE)``."""
+        if threshold is None:
+            _, binary = cv2.threshold(img, 0, 255, cv2.THRESH_BINARY_INV | cv2.THRESH_OTSU)
+        else:
+            _, binary = cv2.threshold(img, float(threshold), 255, cv2.THRESH_BINARY_INV)
         closed = cv2.morphologyEx(binary, cv2.MORPH_CLOSE, self._kernel)
         contours, _ = cv2.findContours(closed, cv2.RETR_LIST, cv2.CHAIN_APPROX_SIMPLE)
         return contours
@@ -285,12 +296,13 @@ class CRADetector:
             return "diagonals"
         return "pass"
 
-    def candidate_quads(self, img: np.ndarray) -> list[np.ndarray]:
+    def candidate_quads(self, img: np.ndarray, threshold: float | None = None) -> list[np.ndarray]:
         """The paper's five steps on a gray image: (4, 2) float quads (approxPolyDP's vertices, in
-        its order) passing step 5's filter, in findContours order."""
+        its order) passing step 5's filter, in findContours order. ``threshold``: binarize at
+        this gray level instead of the image's own Otsu threshold."""
         p, s = self.params, self.scale
-        contours = self._contours(img)
-        self.stats["contours"] += len(contours)
+        contours = self._contours(img, threshold)
+        self._count(contours=len(contours))
         pmin, pmax = p.perimeter_min_px * s, p.perimeter_max_px * s
         out = []
         for c in contours:
@@ -303,7 +315,7 @@ class CRADetector:
             if len(approx) != 4 or self._stage(c, approx, per, img.shape) != "pass":
                 continue
             out.append(approx.reshape(4, 2).astype(np.float64))
-        self.stats["quads"] += len(out)
+        self._count(quads=len(out))
         return out
 
     def contour_census(self, image, quad_px: np.ndarray, view: str) -> dict:
@@ -420,23 +432,30 @@ class CRADetector:
                          score=score)
 
     # ------------------------------------------------------------------ detection
-    def detect_region(self, gray: np.ndarray, region: ViewRegion) -> list[Detection]:
+    def otsu_threshold(self, gray: np.ndarray, region: ViewRegion) -> float:
+        """Otsu's gray threshold of a region of the frame (step 1's level)."""
+        t, _ = cv2.threshold(np.ascontiguousarray(region.crop(gray)), 0, 255,
+                             cv2.THRESH_BINARY_INV | cv2.THRESH_OTSU)
+        return float(t)
+
+    def detect_region(self, gray: np.ndarray, region: ViewRegion, threshold: float | None = None) -> list[Detection]:
         """CRA in one view region of a validated gray frame (the view image's own Otsu
-        threshold); best-scored quads first (``select='last'``: the last passing one only)."""
+        threshold, or ``threshold``: e.g. the whole view's level for a tracking ROI, whose own
+        histogram is mostly the marker and its quiet zone); best-scored quads first
+        (``select='last'``: the last passing one only)."""
         h, w = region.shape
         if h < 8 or w < 8:
             return []
         img = np.ascontiguousarray(region.crop(gray))
         t0 = time.perf_counter()
-        quads = self.candidate_quads(img)
+        quads = self.candidate_quads(img, threshold)
         if self.params.select == "last":
             quads = quads[-1:]
         found = [d for d in (self._finish(gray, lambda: img, region, q) for q in quads) if d is not None]
         found = _drop_duplicates(found)
         if self.params.select == "best":
             found.sort(key=lambda d: -d.score)
-        self.stats["time_s"] += time.perf_counter() - t0
-        self.stats["calls"] += 1
+        self._count(time_s=time.perf_counter() - t0, calls=1)
         return found[: self.params.max_candidates]
 
     def detect_frame(self, gray: np.ndarray) -> list[Detection]:
@@ -466,8 +485,7 @@ class CRADetector:
                 found.append(d)
         if self.params.select == "best":
             found = sorted(_drop_duplicates(found), key=lambda d: -d.score)
-        self.stats["time_s"] += time.perf_counter() - t0
-        self.stats["calls"] += 1
+        self._count(time_s=time.perf_counter() - t0, calls=1)
         return found[: self.params.max_candidates]
 
     def detect(self, image) -> list[Detection]:

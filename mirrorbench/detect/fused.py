@@ -33,7 +33,9 @@ counts every call and its time per stage, so the saving is measurable
 from __future__ import annotations
 
 import dataclasses
+import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
@@ -108,7 +110,10 @@ class FusedDetector:
         Also report decoded IDs that are not the nested marker's (as marker 'unknown').
     roi_margin, roi_pad_px : float
         Tracking ROI: the last quad's box grown by ``roi_margin`` x its larger side plus
-        ``roi_pad_px`` (pixels of a 960 px wide frame, scaled with the width) on each side.
+        ``roi_pad_px`` (pixels of a 960 px wide frame, scaled with the width) on each side:
+        room for the marker to move by a quarter of its size plus 16 px between frames (at
+        30 fps a hovering or slowly approaching drone moves it a few pixels); a miss falls back
+        to the full search.
     overlap_px : int
         How far each view region reaches past the split (see :mod:`mirrorbench.detect.regions`).
     single_marker : bool
@@ -121,14 +126,17 @@ class FusedDetector:
     inner_min_side_px : float
         Smallest predicted inner side (pixels of a 960 px wide frame) worth an inner search
         (OpenCV needs about 2 px per cell: 14 px for 7 cells).
+    threads : int
+        Views searched concurrently (OpenCV releases the GIL): 2 searches the two views side by
+        side, 1 one after the other. Results are the same either way.
     """
 
     def __init__(self, camera, mirror_geometry=None, use_cra: bool = True, tracking: bool = False,
                  marker: NestedMarker | None = None, aruco_params: ArucoParams | None = None,
                  cra_params: CRAParams | None = None, keep_unknown: bool = False,
-                 roi_margin: float = 0.5, roi_pad_px: float = 16.0, overlap_px: int = 16,
+                 roi_margin: float = 0.25, roi_pad_px: float = 16.0, overlap_px: int = 16,
                  single_marker: bool = True, complete_nested: bool = True, nested_margin: float = 0.3,
-                 inner_min_side_px: float = 12.0):
+                 inner_min_side_px: float = 12.0, threads: int = 2):
         self.camera = camera
         self.mirror_geometry = mirror_geometry
         self.marker = marker or NestedMarker()
@@ -153,7 +161,33 @@ class FusedDetector:
         self.cra = CRADetector(camera, marker=self.marker, params=cra_params, layout=self.layout)
         self._last_view: str | None = None
         self._last_corners: np.ndarray | None = None
+        self.threads = max(1, int(threads))
+        self._pool: ThreadPoolExecutor | None = None
+        self._lock = threading.Lock()
         self.stats = _empty_stats()
+
+    def _add(self, **kv) -> None:
+        """Add to ``stats`` (thread-safe: views may run concurrently)."""
+        with self._lock:
+            for k, v in kv.items():
+                self.stats[k] += v
+
+    def _map(self, fn, regions) -> list:
+        """``[fn(r) for r in regions]``, the regions after the first on the worker threads."""
+        regions = list(regions)
+        if self.threads == 1 or len(regions) < 2:
+            return [fn(r) for r in regions]
+        if self._pool is None:
+            self._pool = ThreadPoolExecutor(max_workers=self.threads - 1, thread_name_prefix="mirrorbench-view")
+        futures = [self._pool.submit(fn, r) for r in regions[1:]]
+        first = fn(regions[0])
+        return [first] + [f.result() for f in futures]
+
+    def close(self) -> None:
+        """Stop the worker threads (also at interpreter exit)."""
+        if self._pool is not None:
+            self._pool.shutdown(wait=True)
+            self._pool = None
 
     def reset(self) -> None:
         """Forget the tracking state and zero the counters."""
@@ -164,9 +198,8 @@ class FusedDetector:
     def _opencv(self, gray, region: ViewRegion) -> list[Detection]:
         t0 = time.perf_counter()
         dets = self.opencv.detect_region(gray, region)
-        self.stats["opencv_calls"] += 1
-        self.stats["opencv_time_s"] += time.perf_counter() - t0
-        self.stats["opencv_pixels"] += region.shape[0] * region.shape[1]
+        self._add(opencv_calls=1, opencv_time_s=time.perf_counter() - t0,
+                  opencv_pixels=region.shape[0] * region.shape[1])
         dets = [d for d in dets if d.marker != "unknown" or self.keep_unknown]
         if self.complete_nested:
             dets = self._complete(gray, region.view, dets)
@@ -205,15 +238,14 @@ class FusedDetector:
                                                     image=np.clip(view_img, 0, 255).astype(np.uint8))
             for d in dets:
                 d.corners_px = refine_inner_corners(gray, d.corners_px, self.opencv.params.edge_refine)
-        self.stats["nested_calls"] += 1
-        self.stats["nested_time_s"] += time.perf_counter() - t0
-        self.stats["opencv_pixels"] += roi.shape[0] * roi.shape[1]
+        self._add(nested_calls=1, nested_time_s=time.perf_counter() - t0, opencv_pixels=roi.shape[0] * roi.shape[1])
         side = per / 4.0
         c = [d for d in dets if d.marker == want
              and np.linalg.norm(d.centre_px - predicted.mean(axis=0)) < 0.25 * side]
         if not c:
             return None
-        self.stats["nested_found"][want] += 1
+        with self._lock:
+            self.stats["nested_found"][want] += 1
         return c[0]
 
     def _complete(self, gray, view: str, dets: list[Detection]) -> list[Detection]:
@@ -236,20 +268,21 @@ class FusedDetector:
             return dets + [inner] if inner is not None else dets
         return dets
 
-    def _cra(self, gray, region: ViewRegion) -> list[Detection]:
+    def _cra(self, gray, region: ViewRegion, threshold: float | None = None) -> list[Detection]:
         t0 = time.perf_counter()
-        dets = self.cra.detect_region(gray, region)
-        self.stats["cra_calls"] += 1
-        self.stats["cra_time_s"] += time.perf_counter() - t0
+        dets = self.cra.detect_region(gray, region, threshold)
+        self._add(cra_calls=1, cra_time_s=time.perf_counter() - t0)
         return dets[:1]
 
-    def _search(self, gray, region: ViewRegion) -> list[Detection]:
-        """The two-stage search in one region: OpenCV, then CRA only if OpenCV found no nested marker."""
+    def _search(self, gray, region: ViewRegion, view_region: ViewRegion | None = None) -> list[Detection]:
+        """The two-stage search in one region: OpenCV, then CRA only if OpenCV found no nested
+        marker (binarized at ``view_region``'s Otsu level when the region is a part of it)."""
         dets = self._opencv(gray, region)
         if any(d.marker in ("outer", "inner") for d in dets):
             return dets
         if self.use_cra and self.cra.params.region == "views":
-            return dets + self._cra(gray, region)
+            thr = None if view_region is None else self.cra.otsu_threshold(gray, view_region)
+            return dets + self._cra(gray, region, thr)
         return dets
 
     def _roi(self, region: ViewRegion, corners: np.ndarray) -> ViewRegion:
@@ -262,7 +295,7 @@ class FusedDetector:
         if region is None:
             return []
         self.stats["roi_searches"] += 1
-        dets = self._search(gray, self._roi(region, self._last_corners))
+        dets = self._search(gray, self._roi(region, self._last_corners), region)
         if any(d.marker in ("outer", "inner") for d in dets):
             self.stats["roi_hits"] += 1
             return dets
@@ -272,19 +305,19 @@ class FusedDetector:
         """OpenCV on every view; then CRA on the views where it failed (with ``single_marker``:
         only when no view found the nested marker; a whole-frame CRA only when none did)."""
         self.stats["full_searches"] += 1
-        per_view = {r.view: self._opencv(gray, r) for r in self.layout.regions}
+        per_view = dict(zip([r.view for r in self.layout.regions],
+                            self._map(lambda r: self._opencv(gray, r), self.layout.regions)))
         found = {v for v, ds in per_view.items() if any(d.marker in ("outer", "inner") for d in ds)}
         if self.use_cra and self.cra.params.region == "frame":
             if not found:
                 t0 = time.perf_counter()
                 for d in self.cra.detect_frame(gray)[:1]:
                     per_view[d.view] = per_view.get(d.view, []) + [d]
-                self.stats["cra_calls"] += 1
-                self.stats["cra_time_s"] += time.perf_counter() - t0
+                self._add(cra_calls=1, cra_time_s=time.perf_counter() - t0)
         elif self.use_cra and not (self.single_marker and found):
-            for r in self.layout.regions:
-                if r.view not in found:
-                    per_view[r.view] = per_view[r.view] + self._cra(gray, r)
+            todo = [r for r in self.layout.regions if r.view not in found]
+            for r, dets in zip(todo, self._map(lambda r: self._cra(gray, r), todo)):
+                per_view[r.view] = per_view[r.view] + dets
         return [d for ds in per_view.values() for d in ds]
 
     def detect(self, image) -> list[Detection]:

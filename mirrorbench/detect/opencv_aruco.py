@@ -8,6 +8,7 @@ image of the printed marker's corner i (TL, TR, BR, BL) in both views, as the gr
 
 from __future__ import annotations
 
+import threading
 import time
 from dataclasses import asdict, dataclass
 
@@ -80,6 +81,7 @@ class ArucoParams:
     corner_refinement_max_iter: int = 30
     corner_refinement_min_accuracy: float = 0.05
     error_correction_rate: float = 0.6
+    pre_blur_sigma: float = 0.0
     use_aruco3: bool = False
     aruco3_min_side_canonical: int = 32
     aruco3_min_length_ratio: float = 0.0
@@ -176,19 +178,23 @@ class OpenCVArucoDetector:
         self.layout = layout or ViewLayout(camera, mirror_geometry)
         self.scale = camera.width / REFERENCE_WIDTH_PX
         self._dictionary = aruco_dictionary(self.params.dictionary)
-        self._detectors: dict[int, cv2.aruco.ArucoDetector] = {}
+        self._detectors: dict[tuple, cv2.aruco.ArucoDetector] = {}
+        self._lock = threading.Lock()
         self.stats = {"calls": 0, "pixels": 0, "time_s": 0.0}
 
     def _detector(self, max_side: int, min_perimeter_px=None, max_perimeter_px=None) -> cv2.aruco.ArucoDetector:
-        key = (max_side, None if min_perimeter_px is None else round(float(min_perimeter_px), 1),
+        # one detector per thread (views may be searched concurrently) and parameter set
+        key = (threading.get_ident(), max_side,
+               None if min_perimeter_px is None else round(float(min_perimeter_px), 1),
                None if max_perimeter_px is None else round(float(max_perimeter_px), 1))
         det = self._detectors.get(key)
         if det is None:
-            if len(self._detectors) > 64:  # tracking ROIs vary in size: keep the cache small
-                self._detectors.clear()
             det = cv2.aruco.ArucoDetector(self._dictionary, self.params.opencv_parameters(
-                max_side, self.scale, key[1], key[2]))
-            self._detectors[key] = det
+                max_side, self.scale, key[2], key[3]))
+            with self._lock:
+                if len(self._detectors) > 64:  # tracking ROIs vary in size: keep the cache small
+                    self._detectors.clear()
+                self._detectors[key] = det
         return det
 
     def detect_region(self, gray: np.ndarray, region: ViewRegion, min_perimeter_px: float | None = None,
@@ -205,10 +211,13 @@ class OpenCVArucoDetector:
             return []
         img = region.crop(gray) if image is None else image
         t0 = time.perf_counter()
+        if self.params.pre_blur_sigma > 0:
+            img = cv2.GaussianBlur(img, (0, 0), self.params.pre_blur_sigma)
         corners, ids, _ = self._detector(max(h, w), min_perimeter_px, max_perimeter_px).detectMarkers(img)
-        self.stats["time_s"] += time.perf_counter() - t0
-        self.stats["calls"] += 1
-        self.stats["pixels"] += h * w
+        with self._lock:
+            self.stats["time_s"] += time.perf_counter() - t0
+            self.stats["calls"] += 1
+            self.stats["pixels"] += h * w
         out = []
         if ids is None:
             return out
