@@ -35,6 +35,9 @@ import numpy as np
 from mirrorbench import __version__
 from mirrorbench.bench import scoring
 from mirrorbench.bench.experiment import CLEAN_OVERRIDES, Experiment, config_hash, point_scene
+# the rendering-code hash (and DATASET_CODE, re-exported) live in dataset/ so that the calibration
+# study, before bench in the stage order, records it too
+from mirrorbench.dataset.provenance import DATASET_CODE, dataset_code_hash  # noqa: F401
 from mirrorbench.errors import InputError, MirrorbenchError
 
 FRAME_COLUMNS = (
@@ -107,27 +110,6 @@ def make_detector(name: str, camera, geometry, marker=None):
 
 
 # ----------------------------------------------------------------------------- datasets
-#: Source that determines a dataset's images and ground truth (evaluation code is not in the key:
-#: detection and scoring always rerun).
-DATASET_CODE = ("render", "dataset", "optics", "markers", "config", "sensor", "transforms.py")
-
-
-def dataset_code_hash() -> str:
-    """Hash of the rendering / ground-truth source files, so a code change invalidates the cache."""
-    import hashlib
-
-    root = Path(__file__).resolve().parents[1]
-    h = hashlib.sha256()
-    for name in DATASET_CODE:
-        p = root / name
-        files = sorted(p.rglob("*.py")) if p.is_dir() else [p]
-        for f in files:
-            if f.is_file():
-                h.update(str(f.relative_to(root)).encode())
-                h.update(f.read_bytes())
-    return h.hexdigest()[:16]
-
-
 def dataset_key(scene, frames: int, spp: int, seed: int) -> str:
     """Cache key of a dataset's CONFIG (scene at the point, frames, spp, seed, version)."""
     return config_hash({"scene": scene.to_dict(), "frames": frames, "spp": spp, "seed": seed,
@@ -183,7 +165,7 @@ def effects_enabled(scene) -> list[str]:
 
 
 def ensure_dataset(scene, cache_dir: Path, frames: int, spp: int, seed: int, pool: RendererPool | None = None,
-                   reuse_stale: bool = False) -> Path:
+                   reuse_stale: bool = False, reference: tuple | None = None) -> Path:
     """Render the point's dataset into the cache unless a complete one exists for the same config
     and the same rendering/ground-truth source (``cache/<scene>-<config key>-<code hash>/``).
     ``reuse_stale`` also accepts one rendered by older source (same config).
@@ -192,10 +174,14 @@ def ensure_dataset(scene, cache_dir: Path, frames: int, spp: int, seed: int, poo
     renders through :func:`mirrorbench.sensor.pipeline.render_realistic_dataset` (frames of one
     point form a sequence: auto-exposure lag, H.264 GOP); the key holds the whole scene, its
     ``sensor``/``video`` sections included, so every effect setting has its own dataset and a
-    scene with all of them off shares the clean one (the pipeline then gives the same bytes)."""
+    scene with all of them off shares the clean one (the pipeline then gives the same bytes).
+    ``reference``: (reference spp, margin px): the marker windows of every frame are rendered at the
+    reference spp (:class:`mirrorbench.bench.reference.ReferenceCropRenderer`)."""
     from mirrorbench.dataset import writer
 
     key = dataset_key(scene, frames, spp, seed)
+    if reference:
+        key = config_hash({"dataset": key, "reference_spp": int(reference[0]), "margin_px": float(reference[1])})
     code = dataset_code_hash()[:8]
     d = Path(cache_dir) / f"{scene.name}-{key}-{code}"
     if (d / ".complete").is_file():
@@ -207,6 +193,11 @@ def ensure_dataset(scene, cache_dir: Path, frames: int, spp: int, seed: int, poo
             return old[-1]
     d.parent.mkdir(parents=True, exist_ok=True)
     renderer = pool.get(scene) if pool is not None else None
+    if reference:
+        from mirrorbench.bench.reference import ReferenceCropRenderer
+        from mirrorbench.render.renderer import Renderer
+
+        renderer = ReferenceCropRenderer(renderer or Renderer(scene), scene, *reference)
     if effects_enabled(scene):
         from mirrorbench.sensor.pipeline import render_realistic_dataset
 
@@ -256,7 +247,7 @@ def run_experiment(exp: Experiment, out_dir, quick: bool = False, cache_dir=None
     if clean:
         base = base.with_overrides(dict(CLEAN_OVERRIDES))
     points = exp.points(quick)
-    frames_n, spp, seed = exp.n_frames(quick), exp.n_spp(quick), exp.seed
+    frames_n, spp, seed = exp.n_frames(quick), exp.n_spp(quick) or base.render.spp, exp.seed
     primary = exp.solvers[0]
     # Validate every point's scene before the first render.
     scenes = [point_scene(base, p, exp.source, exp.variants) for p in points]
@@ -273,7 +264,8 @@ def run_experiment(exp: Experiment, out_dir, quick: bool = False, cache_dir=None
         t0 = time.perf_counter()
         # A sweep over render.spp sets the spp per point (spp convergence).
         spp_pt = int(pt.get("render.spp", spp))
-        ds = ensure_dataset(sc, cache, frames_n, spp_pt, seed, pool, reuse_stale)
+        ref = (exp.reference_spp(quick), exp.reference.margin_px) if pt.get("reference") else None
+        ds = ensure_dataset(sc, cache, frames_n, spp_pt, seed, pool, reuse_stale, reference=ref)
         t_render += time.perf_counter() - t0
         manifest, gt = load_dataset(ds)
         datasets.append({"point": pi, "dataset": str(ds), "effects": effects_enabled(sc),
