@@ -253,3 +253,21 @@ def test_no_outer_search_when_the_predicted_outer_leaves_the_view(rig):
     fused = FusedDetector(cam, geom)
     dets = fused.detect(img)
     assert [d.marker for d in dets] == ["inner"] and fused.stats["nested_calls"] == 0
+
+
+def test_contour_census_reports_vertices_and_the_failing_test(rig):
+    cam, geom = rig
+    floor = background(level=200, noise=3, gradient=5)
+    far = square_corners_px((480, 540), 70, 0.2)
+    sharp = cv2.GaussianBlur(paste_marker(floor, far), (0, 0), 0.8)
+    cra = CRADetector(cam, geom)
+    assert cra.contour_census(sharp, far, "forward") == {"vertices": 4, "stage": "pass"}
+    # the same contour reaches the authors' filters in their whole-frame binarization
+    authors = CRADetector(cam, geom, params=CRAParams.authors())
+    assert authors.contour_census(sharp, far, "forward") == {"vertices": 4, "stage": "pass"}
+    # blur rounds a foreshortened blob's corners: more than 4 vertices at eps = 1 %, out at step 4
+    wide = square_corners_px((480, 540), 100, 0.3, rotation_deg=10)
+    c = cra.contour_census(cv2.GaussianBlur(paste_marker(floor, wide), (0, 0), 2.0), wide, "forward")
+    assert c["stage"] == "vertices" and c["vertices"] > 4
+    # nothing there
+    assert cra.contour_census(floor, far, "forward") == {"vertices": -1, "stage": "no contour"}

@@ -44,7 +44,7 @@ FRAME_COLUMNS = (
     "point", "frame", "detector", "marker", "marker_id", "view", "in_view", "side_px", "distance_m",
     "edge_margin_px", "detected", "found", "found_corner_rmse_px", "corner_rmse_px", "max_corner_err_px", "decoded_id", "id_correct",
     "order_rotation", "method", "det_time_s", "det_wall_s", "proc_time_s", "proc_wall_s", "n_dets_frame",
-    "n_false_frame",
+    "n_false_frame", "cra_contour_vertices", "cra_contour_stage",
 )
 DETECTION_COLUMNS = ("point", "frame", "detector", "view", "marker", "id", "method", "score",
                      "correct", "false_positive", "mirrored_order", "gt_marker", "corner_rmse_px",
@@ -107,6 +107,22 @@ def make_detector(name: str, camera, geometry, marker=None):
     if name == "cra":
         return detect.CRADetector(camera, mirror_geometry=geometry, marker=marker)
     raise InputError(f"unknown detector {name!r}")
+
+
+def _cra_of(det):
+    """The CRA a detector runs (None for OpenCV alone and the GT pseudo-detector): its
+    ``contour_census`` fills ``cra_contour_vertices`` / ``cra_contour_stage`` (what that CRA makes
+    of the in-view outer marker: the vertex count of the contour outlining it and the first
+    test it fails), outside the timed detection."""
+    from mirrorbench.detect import AuthorsDetector, CRADetector, FusedDetector
+
+    if isinstance(det, CRADetector):
+        return det
+    if isinstance(det, FusedDetector):
+        return det.cra if det.use_cra else None
+    if isinstance(det, AuthorsDetector):
+        return det.cra
+    return None
 
 
 # ----------------------------------------------------------------------------- datasets
@@ -305,7 +321,11 @@ def run_experiment(exp: Experiment, out_dir, quick: bool = False, cache_dir=None
                             pose_wall += dt
                         poses[(j, s)] = (res, dt)
                 n_false = sum(1 for s in dss if s["false_positive"])
+                cra = _cra_of(det)
                 for g, sc_g, fnd in zip(gt_rows, gts, loose):
+                    census = (cra.contour_census(img, g["corners_px"], g["view"])
+                              if cra is not None and g["marker"] == "outer" and g["in_view"]
+                              else {"vertices": -1, "stage": ""})
                     frame_rows.append({
                         "point": pi, "frame": int(fi), "detector": name, "marker": g["marker"],
                         "marker_id": int(g["marker_id"]), "view": g["view"], "in_view": bool(g["in_view"]),
@@ -318,7 +338,8 @@ def run_experiment(exp: Experiment, out_dir, quick: bool = False, cache_dir=None
                         "method": sc_g["method"], "det_time_s": det_time, "det_wall_s": det_wall,
                         "proc_time_s": det_time + pose_time, "proc_wall_s": det_wall + pose_wall,
                         "n_dets_frame": len(dets),
-                        "n_false_frame": n_false})
+                        "n_false_frame": n_false, "cra_contour_vertices": int(census["vertices"]),
+                        "cra_contour_stage": census["stage"]})
                 for j, (d, ds_) in enumerate(zip(dets, dss)):
                     gi = ds_["gt_index"]
                     det_rows.append({

@@ -88,8 +88,75 @@ def write(info, frames, poses, dets, pts, out):
                      "is the calibration part of the error."), "",
                   md_table(["detector", "view", "err_t gt (cm)", "err_t detector (cm)", "err_rot gt (deg)",
                              "err_rot detector (deg)"], rows), ""]
+    L += _outer_inner(info, frames, poses)
     L += ["Files: `pose_summary.csv`, `poses.parquet` (one row per detection x solver), `points.csv`.", "",
           rerun_line(info), ""]
     return "\n".join(L)
+
+
+#: The near range where both nested markers can be in view (horizontal distance, m).
+OUTER_INNER_RANGE_M = (0.6, 1.3)
+
+
+def _outer_inner(info, frames, poses) -> list[str]:
+    """Pose from the outer vs the inner marker of the same frames at 0.6-1.3 m, per view."""
+    from mirrorbench.bench import detection_analysis as da
+    from mirrorbench.bench.markdown import wilson_text
+
+    x = "rig.distance_m"
+    lo, hi = OUTER_INNER_RANGE_M
+    if poses.empty or x not in poses.columns:
+        return []
+    prim = info["experiment"]["solvers"][0]
+    real = [d for d in dict.fromkeys(poses["detector"]) if d != "gt"]
+    L = []
+    for det in real:
+        tt = da.outer_inner_pose(poses, x, lo, hi, solver=prim, detector=det, metric="err_t_cm")
+        tr = da.outer_inner_pose(poses, x, lo, hi, solver=prim, detector=det, metric="err_rot_deg")
+        if tt.empty or not tt["n_pairs"].sum():
+            continue
+        if not L:
+            L += ["## Outer vs inner marker", "",
+                  f"At {lo * 100:.0f}-{hi * 100:.0f} cm the nested marker's outer and inner parts can both be in a "
+                  "view. Each row compares the pose from the outer with the pose from the inner marker on the SAME "
+                  f"frames ({prim}; paired: the inner's error minus the outer's, median with a paired-bootstrap 95 % "
+                  "interval; *outer better*: pairs where the outer's error is smaller).", ""]
+        fr = frames[(frames["detector"] == det) & frames["in_view"] & (frames[x] >= lo - 1e-9) & (frames[x] <= hi + 1e-9)]
+        rec = []
+        for view in ("mirror", "forward"):
+            parts = []
+            for m in ("outer", "inner"):
+                g = fr[(fr["view"] == view) & (fr["marker"] == m)]
+                if len(g):
+                    parts.append(f"{m} {wilson_text(int(g['detected'].sum()), len(g))}")
+            if parts:
+                rec.append(f"{'top (mirror)' if view == 'mirror' else 'forward'} view: " + ", ".join(parts))
+        rows = []
+        for a, b in zip(tt.itertuples(), tr.itertuples()):
+            where = "all" if not (a[2] == a[2]) else f"{a[2] * 100:.0f} cm"
+            rows.append([a.view, where, a.n_outer, a.n_inner, a.n_pairs, sig(a.outer_median), sig(a.inner_median),
+                         (f"{a.diff_median:+.3g} [{a.diff_lo:+.3g}, {a.diff_hi:+.3g}]" if a.n_pairs else "–"),
+                         (wilson_text(a.n_outer_better, a.n_pairs) if a.n_pairs else "–"),
+                         sig(b.outer_median), sig(b.inner_median),
+                         (f"{b.diff_median:+.3g} [{b.diff_lo:+.3g}, {b.diff_hi:+.3g}]" if b.n_pairs else "–")])
+        L += [f"### {METHOD_ROWS.get(det, det)}", "",
+              "Detected (strict corners) where in view, " + "; ".join(rec) + ".", "",
+              md_table(["view", "distance", "outer posed", "inner posed", "pairs", "outer err_t (cm)",
+                        "inner err_t (cm)", "inner - outer err_t (cm) [95 % CI]", "outer better",
+                        "outer err_rot (deg)", "inner err_rot (deg)", "inner - outer err_rot (deg) [95 % CI]"], rows), ""]
+        for a, b in zip(tt[tt[x].isna()].itertuples(), tr[tr[x].isna()].itertuples()):
+            if not a.n_pairs:
+                continue
+            worse = a.diff_lo > 0
+            L.append(f"- {'Top (mirror)' if a.view == 'mirror' else 'Forward'} view, {a.n_pairs} frames with both: the "
+                     f"inner marker's translation error is {a.diff_median:+.3g} cm (95 % CI {a.diff_lo:+.3g} to "
+                     f"{a.diff_hi:+.3g}) off the outer's, its rotation error {b.diff_median:+.3g} deg "
+                     f"({b.diff_lo:+.3g} to {b.diff_hi:+.3g}); the outer is better in "
+                     f"{wilson_text(a.n_outer_better, a.n_pairs)} of them"
+                     + (": the paper's priority (outer before inner) is the right one here." if worse else
+                        ": no significant difference in translation here." if a.diff_lo <= 0 <= a.diff_hi else
+                        ": the inner marker gives the smaller error here."))
+        L.append("")
+    return L
 
 

@@ -90,7 +90,7 @@ def write(info, frames, poses, dets, pts, out):
                 for k, v in PAPER_TABLE1.items()}
     plots.detection_plots(pts, info, out, "distance_cm", "horizontal distance camera -> marker centre (cm)", 1.0,
                 reference_eff=ref_eff, reference_rate=ref_rate)
-    return _readme(info, pts, eff, rate, views, grid, nominal, nom, cov, dist_cm, frames, scene)
+    return _readme(info, pts, eff, rate, views, grid, nominal, nom, cov, dist_cm, frames, scene, dets)
 
 
 EFFECT_NAMES = {"sensor": "sensor noise and exposure", "video": "H.264 compression", "motion": "motion blur"}
@@ -109,7 +109,7 @@ def _list(items) -> str:
     return ", ".join(items[:-1]) + (" and " if len(items) > 1 else "") + (items[-1] if items else "")
 
 
-def _readme(info, pts, eff, rate, views, grid, nominal, nom, cov, dist_cm, frames, scene):
+def _readme(info, pts, eff, rate, views, grid, nominal, nom, cov, dist_cm, frames, scene, det_table=None):
     dets = [d for d in TABLE1_DETECTORS if d in set(pts["detector"])]
     eff_on = effects(info)
     missing = [EFFECT_NAMES[e] for e in ("sensor", "video", "motion") if e not in eff_on]
@@ -339,8 +339,98 @@ def _readme(info, pts, eff, rate, views, grid, nominal, nom, cov, dist_cm, frame
            "- **Image pipeline.** These frames went through " + effects_phrase(info)
            + (f"; not modelled: {_list(missing)}" if missing else "")
            + ". `reports/realism/` shows what each effect does on its own." if eff_on else ""), ""]
+    if det_table is not None and "opencv+cra_authors" in dets:
+        L += _three_detectors(pts, frames, det_table)
     L += [rerun_line(info), ""]
     return "\n".join(L)
+
+
+def _three_detectors(pts, frames, det_table) -> list[str]:
+    """The section comparing OpenCV + CRA, OpenCV and the authors' loop (claims, false positives,
+    where each CRA's successes come from, the floor marker's contour); every number from the tables."""
+    from mirrorbench.bench import detection_analysis as da
+    from mirrorbench.bench.analysis import frame_outcomes, paired_detection
+
+    dets = [d for d in TABLE1_DETECTORS if d in set(pts["detector"])]
+    claims = da.detector_claims(frames, det_table, dets).set_index("detector")
+    cm = {d: pts[pts["detector"] == d].drop_duplicates("point").set_index("point")["distance_cm"] for d in dets}
+    L = ["## The three detectors: claims, false positives and where the CRA gain comes from", "",
+         "*OpenCV + CRA (authors)* is the authors' loop as their public code runs it "
+         "(`mirrorbench/detect/authors.py`): OpenCV's default ArUco detector on the frame with its top half "
+         "flipped at H / 2, then -- only where nothing decoded -- their CRA (`CRAParams.authors()`) on the whole "
+         "unflipped frame: one Otsu threshold, the last 4-vertex contour passing their tests, no verification. "
+         "A *claim* is a frame with any detection: what a count without ground truth, like the paper's, calls a "
+         "recognition. A *false* detection matches no marker in its view.", ""]
+    rows = []
+    for d in dets:
+        c = claims.loc[d]
+        rows.append([METHOD_ROWS[d], wilson_text(c["n_success"], c["n_visible"]), f"{c['n_claimed']}/{c['n_frames']}",
+                     f"{c['n_claimed_blind']}/{c['n_frames'] - c['n_visible']}", f"{c['n_false']} ({c['n_false_cra']})",
+                     str(c["n_correct_cra"])])
+    L += [md_table(["detector", "visible frames correct [95 % CI]", "frames claimed / all",
+                    "claims on frames with no marker in view", "false detections (of them CRA)", "correct CRA quads"],
+                   rows), ""]
+    oc = frame_outcomes(frames, ("point",))
+    oc = oc[oc["visible"]].set_index(["point", "frame", "detector"])["success"].unstack("detector")
+    for other in [d for d in ("opencv+cra", "opencv") if d in dets]:
+        pr = paired_detection(oc["opencv+cra_authors"].to_numpy(bool), oc[other].to_numpy(bool))
+        L.append(f"- **Authors' loop vs {METHOD_ROWS[other]}** on the same {pr['n']} visible frames: "
+                 f"{pr['diff']:+.2f} (95 % CI {pr['diff_lo']:+.2f} to {pr['diff_hi']:+.2f}; {pr['n10']} frames only "
+                 f"the authors' loop gets, {pr['n01']} only {METHOD_ROWS[other]}; exact McNemar {_p(pr['p_mcnemar'])}).")
+    a = da.claims_by_point(frames, det_table, "opencv+cra_authors")
+    ran = int(a["n_cra_frames"].sum())
+    L.append(f"- **The authors' CRA.** It returned a quad on {ran} of the {int(a['n_frames'].sum())} frames (it runs "
+             f"only where their OpenCV decoded nothing): {int(a['n_cra_correct'].sum())} correct, "
+             f"{int(a['n_cra_false'].sum())} false. Frames only its quad got right (its real gain over their OpenCV "
+             f"alone): {int(a['n_success_cra_only'].sum())} of {int(a['n_visible'].sum())} visible frames"
+             + (" (" + ", ".join(f"{cm['opencv+cra_authors'][r.point]} cm: {r.n_success_cra_only}"
+                                 for r in a.itertuples() if r.n_success_cra_only) + ")"
+                if a["n_success_cra_only"].sum() else "")
+             + ". Where its false quads fell: " + (", ".join(
+                 f"{cm['opencv+cra_authors'][r.point]} cm: {r.n_cra_false}" for r in a.itertuples() if r.n_cra_false)
+                 or "nowhere") + ".")
+    if "opencv+cra" in dets:
+        f = da.claims_by_point(frames, det_table, "opencv+cra")
+        L.append(f"- **Ours (OpenCV + CRA).** Our CRA's quads: {int(f['n_cra_correct'].sum())} correct, "
+                 f"{int(f['n_cra_false'].sum())} false; frames only a CRA quad got right: "
+                 f"{int(f['n_success_cra_only'].sum())}"
+                 + (" (" + ", ".join(f"{cm['opencv+cra'][r.point]} cm: {r.n_success_cra_only}"
+                                     for r in f.itertuples() if r.n_success_cra_only) + ")"
+                    if f["n_success_cra_only"].sum() else "") + ".")
+    # the floor marker's contour in each CRA's binarization
+    for d, what in (("opencv+cra_authors", "their whole-frame binarization"), ("opencv+cra", "our per-view binarization")):
+        if d not in dets:
+            continue
+        cen = da.cra_census(frames.assign(distance_cm=(frames["rig.distance_m"] * 100).round().astype(int)), d,
+                            "distance_cm")
+        if cen.empty or not cen["n"].sum():
+            continue
+        n, n4, npass = int(cen["n"].sum()), int(cen["n_four"].sum()), int(cen["n_pass"].sum())
+        L.append(f"- **The floor marker's contour in {what}** ({METHOD_ROWS[d]}; approxPolyDP at eps = 1 % of the "
+                 f"contour's perimeter, the outer marker wholly in view, {n} frames): " + "; ".join(
+                     f"{r.distance_cm} cm: {r.vertices_median:g} vertices (range {r.vertices_min}-{r.vertices_max}), "
+                     f"{r.n_four}/{r.n} with 4, {r.n_pass} pass" if r.n_outlined else
+                     f"{r.distance_cm} cm: no contour outlines it ({r.n})" for r in cen.itertuples())
+                 + f". In all: 4 vertices in {wilson_text(n4, n)}, every filter passed in {npass}.")
+    # the verdict, from the numbers above
+    if "opencv+cra_authors" in dets:
+        cen = da.cra_census(frames.assign(distance_cm=(frames["rig.distance_m"] * 100).round().astype(int)),
+                            "opencv+cra_authors", "distance_cm")
+        fwd = frames[(frames["detector"] == "opencv+cra_authors") & (frames["marker"] == "outer") & frames["in_view"]]
+        n_fwd = int((fwd["view"] == "forward").sum())
+        npass = int(cen["n_pass"].sum()) if len(cen) else 0
+        n_false, n_ok = int(a["n_cra_false"].sum()), int(a["n_cra_correct"].sum())
+        if n_fwd and npass <= 0.1 * n_fwd and n_false > n_ok:
+            L.append(f"- **So where does Table 1's CRA gain come from?** Not from floor markers: in the authors' "
+                     f"pipeline the marker on the floor passes their filters in {npass} of {n_fwd} frames with it in "
+                     f"the forward view, and their CRA's correct quads number {n_ok}. What their CRA does add, on "
+                     f"frames where OpenCV decoded nothing, is a quad of some other dark shape ({n_false} false quads "
+                     f"here, {int(claims.loc['opencv+cra_authors', 'n_claimed_blind'])} of the claims on frames with "
+                     "no marker in view): counted without ground truth, as a frame rate of \"successful "
+                     "recognition\" is, each is a recognition. That is the mechanism that can make the paper's "
+                     "OpenCV + CRA row exceed its OpenCV row at every distance.")
+    L.append("")
+    return L
 
 
 def _p(p) -> str:
