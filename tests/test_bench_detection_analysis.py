@@ -20,7 +20,7 @@ def _frames():
 
     def add(point, det, frame, marker, in_view, detected, method, n_dets, n_false, verts=-1, stage=""):
         rows.append(dict(point=point, frame=frame, detector=det, marker=marker, view="forward", in_view=in_view,
-                         detected=detected, method=method, n_dets_frame=n_dets, n_false_frame=n_false,
+                         detected=detected, found=detected or (det == "A" and frame == 2), method=method, n_dets_frame=n_dets, n_false_frame=n_false,
                          cra_contour_vertices=verts, cra_contour_stage=stage, **{"rig.distance_m": 2.6 + point}))
 
     add(0, "A", 0, "outer", True, True, "opencv", 1, 0, 9, "vertices")
@@ -64,6 +64,9 @@ def test_success_methods_and_claims_by_point():
     p = da.claims_by_point(_frames(), _dets(), "A").set_index("point")
     assert (p.loc[0, "n_cra_frames"], p.loc[0, "n_cra_correct"], p.loc[0, "n_cra_false"]) == (1, 1, 1)
     assert (p.loc[1, "n_claimed"], p.loc[1, "n_cra_false"], p.loc[1, "n_success_cra_only"]) == (1, 1, 0)
+    # the false CRA quad of point 0 frame 1 sits on a frame with a correct detection: not "located";
+    # point 1's is on a frame without the marker found
+    assert p.loc[0, "n_cra_false_located"] == 0 and p.loc[1, "n_cra_false_located"] == 0
 
 
 def test_cra_census_summary():
@@ -101,3 +104,13 @@ def test_outer_inner_pose_pairs_frames_and_pools_per_view():
     r = da.outer_inner_pose(pd.DataFrame(rows), metric="err_rot_deg")
     assert r.iloc[0].diff_median == pytest.approx(20.0)
     assert da.outer_inner_pose(pd.DataFrame()).empty
+
+
+def test_false_cra_quad_on_a_loosely_found_marker_counts_as_located():
+    frames = pd.DataFrame([dict(point=0, frame=f, detector="A", marker="outer", view="forward", in_view=True,
+                                detected=False, found=f == 0, method="", n_dets_frame=1, n_false_frame=1)
+                           for f in range(2)])
+    dets = pd.DataFrame([dict(point=0, frame=f, detector="A", method="cra", correct=False, false_positive=True)
+                         for f in range(2)])
+    p = da.claims_by_point(frames, dets, "A").iloc[0]
+    assert (p.n_cra_false, p.n_cra_false_located, p.n_success) == (2, 1, 0)

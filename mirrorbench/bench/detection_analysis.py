@@ -165,21 +165,32 @@ def _pair_row(view, x_col, x, n_o, n_i, ov, iv, paired_error):
 def claims_by_point(frames, dets, detector):
     """Per sweep point for one detector: ``n_frames``, ``n_visible``, ``n_success``, ``n_claimed``
     (frames with any detection), ``n_cra_frames`` (frames with a CRA quad), ``n_cra_correct``
-    (CRA quads that are correct), ``n_cra_false`` (CRA quads matching no marker) and
-    ``n_success_cra_only`` (visible frames whose only correct detection is a CRA quad)."""
+    (CRA quads that are correct), ``n_cra_false`` (CRA quads matching no marker within the strict
+    tolerance), ``n_cra_false_located`` (of those, quads on frames where the marker was *found* --
+    within the loose tolerance -- and nothing was correct: the marker located with imprecise
+    corners rather than another shape) and ``n_success_cra_only`` (visible frames whose only
+    correct detection is a CRA quad)."""
     import pandas as pd
 
-    ft = _frame_table(frames[frames["detector"] == detector])
+    fd = frames[frames["detector"] == detector]
+    ft = _frame_table(fd)
+    found = fd.groupby(["point", "frame"])["found"].any() if "found" in fd.columns else None
+    ok = fd.groupby(["point", "frame"])["detected"].any()
     sm = success_methods(frames, detector).set_index("point")
     d = dets[(dets["detector"] == detector) & (dets["method"] == "cra")] if len(dets) else dets
     rows = []
     for pt, g in ft.groupby("point", sort=True):
         dp = d[d["point"] == pt] if len(d) else d
+        fp = dp[dp["false_positive"]] if len(dp) else dp
+        located = 0
+        if found is not None and len(fp):
+            keys = list(zip(fp["point"], fp["frame"]))
+            located = int(sum(bool(found.get(k, False)) and not bool(ok.get(k, False)) for k in keys))
         rows.append({"point": pt, "n_frames": len(g), "n_visible": int(g["visible"].sum()),
                      "n_success": int((g["visible"] & g["success"]).sum()),
                      "n_claimed": int((g["n_dets"] > 0).sum()),
                      "n_cra_frames": int(dp["frame"].nunique()) if len(dp) else 0,
                      "n_cra_correct": int(dp["correct"].sum()) if len(dp) else 0,
-                     "n_cra_false": int(dp["false_positive"].sum()) if len(dp) else 0,
+                     "n_cra_false": int(len(fp)), "n_cra_false_located": located,
                      "n_success_cra_only": int(sm.loc[pt, "n_success_cra_only"]) if pt in sm.index else 0})
     return pd.DataFrame(rows)

@@ -378,26 +378,30 @@ def _three_detectors(pts, frames, det_table) -> list[str]:
                  f"{pr['diff']:+.2f} (95 % CI {pr['diff_lo']:+.2f} to {pr['diff_hi']:+.2f}; {pr['n10']} frames only "
                  f"the authors' loop gets, {pr['n01']} only {METHOD_ROWS[other]}; exact McNemar {_p(pr['p_mcnemar'])}).")
     a = da.claims_by_point(frames, det_table, "opencv+cra_authors")
-    ran = int(a["n_cra_frames"].sum())
+    a["distance_cm"] = [cm["opencv+cra_authors"][p] for p in a["point"]]
+    ran, ok_q, false_q = int(a["n_cra_frames"].sum()), int(a["n_cra_correct"].sum()), int(a["n_cra_false"].sum())
+    located = int(a["n_cra_false_located"].sum())
     L.append(f"- **The authors' CRA.** It returned a quad on {ran} of the {int(a['n_frames'].sum())} frames (it runs "
-             f"only where their OpenCV decoded nothing): {int(a['n_cra_correct'].sum())} correct, "
-             f"{int(a['n_cra_false'].sum())} false. Frames only its quad got right (its real gain over their OpenCV "
-             f"alone): {int(a['n_success_cra_only'].sum())} of {int(a['n_visible'].sum())} visible frames"
-             + (" (" + ", ".join(f"{cm['opencv+cra_authors'][r.point]} cm: {r.n_success_cra_only}"
-                                 for r in a.itertuples() if r.n_success_cra_only) + ")"
-                if a["n_success_cra_only"].sum() else "")
-             + ". Where its false quads fell: " + (", ".join(
-                 f"{cm['opencv+cra_authors'][r.point]} cm: {r.n_cra_false}" for r in a.itertuples() if r.n_cra_false)
-                 or "nowhere") + ".")
+             f"only where their OpenCV decoded nothing): {ok_q} correct, {false_q} false -- {located} of these on "
+             f"frames where the marker was *found* (within {scoring.FOUND_REL_TOL * 100:g} % of its side) but no "
+             "corner set was within the strict tolerance (the marker, with the closed binary's unrefined contour "
+             f"vertices as corners), {false_q - located} elsewhere. Frames only its quad got right (its real gain "
+             f"over their OpenCV alone): {int(a['n_success_cra_only'].sum())} of {int(a['n_visible'].sum())} visible "
+             "frames. Its false quads per distance: " + (", ".join(
+                 f"{r.distance_cm} cm: {r.n_cra_false}" for r in a.itertuples() if r.n_cra_false) or "none") + ".")
+    f = None
     if "opencv+cra" in dets:
         f = da.claims_by_point(frames, det_table, "opencv+cra")
+        f["distance_cm"] = [cm["opencv+cra"][p] for p in f["point"]]
         L.append(f"- **Ours (OpenCV + CRA).** Our CRA's quads: {int(f['n_cra_correct'].sum())} correct, "
-                 f"{int(f['n_cra_false'].sum())} false; frames only a CRA quad got right: "
+                 f"{int(f['n_cra_false'].sum())} false ({int(f['n_cra_false_located'].sum())} of them the marker "
+                 "located imprecisely); frames only a CRA quad got right: "
                  f"{int(f['n_success_cra_only'].sum())}"
-                 + (" (" + ", ".join(f"{cm['opencv+cra'][r.point]} cm: {r.n_success_cra_only}"
+                 + (" (" + ", ".join(f"{r.distance_cm} cm: {r.n_success_cra_only}"
                                      for r in f.itertuples() if r.n_success_cra_only) + ")"
                     if f["n_success_cra_only"].sum() else "") + ".")
     # the floor marker's contour in each CRA's binarization
+    census = {}
     for d, what in (("opencv+cra_authors", "their whole-frame binarization"), ("opencv+cra", "our per-view binarization")):
         if d not in dets:
             continue
@@ -405,6 +409,7 @@ def _three_detectors(pts, frames, det_table) -> list[str]:
                             "distance_cm")
         if cen.empty or not cen["n"].sum():
             continue
+        census[d] = cen
         n, n4, npass = int(cen["n"].sum()), int(cen["n_four"].sum()), int(cen["n_pass"].sum())
         L.append(f"- **The floor marker's contour in {what}** ({METHOD_ROWS[d]}; approxPolyDP at eps = 1 % of the "
                  f"contour's perimeter, the outer marker wholly in view, {n} frames): " + "; ".join(
@@ -412,25 +417,57 @@ def _three_detectors(pts, frames, det_table) -> list[str]:
                      f"{r.n_four}/{r.n} with 4, {r.n_pass} pass" if r.n_outlined else
                      f"{r.distance_cm} cm: no contour outlines it ({r.n})" for r in cen.itertuples())
                  + f". In all: 4 vertices in {wilson_text(n4, n)}, every filter passed in {npass}.")
-    # the verdict, from the numbers above
-    if "opencv+cra_authors" in dets:
-        cen = da.cra_census(frames.assign(distance_cm=(frames["rig.distance_m"] * 100).round().astype(int)),
-                            "opencv+cra_authors", "distance_cm")
-        fwd = frames[(frames["detector"] == "opencv+cra_authors") & (frames["marker"] == "outer") & frames["in_view"]]
-        n_fwd = int((fwd["view"] == "forward").sum())
-        npass = int(cen["n_pass"].sum()) if len(cen) else 0
-        n_false, n_ok = int(a["n_cra_false"].sum()), int(a["n_cra_correct"].sum())
-        if n_fwd and npass <= 0.1 * n_fwd and n_false > n_ok:
-            L.append(f"- **So where does Table 1's CRA gain come from?** Not from floor markers: in the authors' "
-                     f"pipeline the marker on the floor passes their filters in {npass} of {n_fwd} frames with it in "
-                     f"the forward view, and their CRA's correct quads number {n_ok}. What their CRA does add, on "
-                     f"frames where OpenCV decoded nothing, is a quad of some other dark shape ({n_false} false quads "
-                     f"here, {int(claims.loc['opencv+cra_authors', 'n_claimed_blind'])} of the claims on frames with "
-                     "no marker in view): counted without ground truth, as a frame rate of \"successful "
-                     "recognition\" is, each is a recognition. That is the mechanism that can make the paper's "
-                     "OpenCV + CRA row exceed its OpenCV row at every distance.")
+    # where the gain comes from, from the numbers above
+    cen = census.get("opencv+cra_authors")
+    ocv_claims = int(a["n_claimed"].sum()) - ran
+    claims = int(a["n_claimed"].sum())
+    pa, pb = PAPER_TABLE1["OpenCV + CRA"], PAPER_TABLE1["OpenCV"]
+    paper_rel = sum(pa) / sum(pb) - 1.0
+    parts = []
+    if f is not None and f["n_success_cra_only"].sum():
+        top = f.sort_values("n_success_cra_only", ascending=False).iloc[0]
+        parts.append(f"ours comes from {int(f['n_success_cra_only'].sum())} frames only our CRA gets right, "
+                     f"{int(top.n_success_cra_only)} of them at {int(top.distance_cm)} cm, the nearest forward-view "
+                     "distance, where OpenCV decodes the marker in "
+                     + wilson_text(int(by_success(frames, 'opencv', int(top.point))[0]),
+                                   int(by_success(frames, 'opencv', int(top.point))[1]))
+                     + " of the frames")
+    if ran:
+        parts.append(f"the authors' CRA adds {int(a['n_success_cra_only'].sum())} correct frames, but counted the way "
+                     f"a frame rate of \"successful recognition\" counts (any returned quad), it raises their "
+                     f"recognised frames from {ocv_claims} to {claims} ({(claims / ocv_claims - 1) * 100:+.0f} %"
+                     if ocv_claims else f"the authors' CRA adds {int(a['n_success_cra_only'].sum())} correct frames "
+                     f"but {ran} claimed ones (")
+        parts[-1] += (f"; the paper's OpenCV + CRA row is {paper_rel * 100:+.0f} % over its OpenCV row), with "
+                      f"{located} of the added quads the marker at imprecise corners and {false_q - located} other "
+                      "shapes")
+    if cen is not None and len(cen):
+        near = cen[cen["vertices_median"] == 4]
+        far = cen[cen["vertices_median"] > 4]
+        if len(far):
+            parts.append(f"the floor marker's contour passes every CRA filter in {int(near['n_pass'].sum())} of "
+                         f"{int(near['n'].sum())} frames at {int(near['distance_cm'].min()) if len(near) else 0}-"
+                         f"{int(near['distance_cm'].max()) if len(near) else 0} cm but in {int(far['n_pass'].sum())} of "
+                         f"{int(far['n'].sum())} from {int(far['distance_cm'].min())} cm on (median "
+                         f"{far['vertices_median'].min():g}-{far['vertices_median'].max():g} vertices at eps = 1 %), "
+                         "so from there on a CRA rarely sees the floor marker at all, where the paper's CRA row "
+                         "stays "
+                         + ", ".join(f"{pa[PAPER_DISTANCES_CM.index(d)] - pb[PAPER_DISTANCES_CM.index(d)]:+.1f} fps"
+                                     for d in far["distance_cm"] if d in PAPER_DISTANCES_CM)
+                         + " ahead of its OpenCV row")
+    if parts:
+        L.append("- **Where the CRA gain comes from.** " + "; ".join(p[0].upper() + p[1:] if i == 0 else p
+                                                                   for i, p in enumerate(parts)) + ".")
     L.append("")
     return L
+
+
+def by_success(frames, detector, point) -> tuple[int, int]:
+    """(visible frames with a correct detection, visible frames) of one detector at one point."""
+    g = frames[(frames["detector"] == detector) & (frames["point"] == point)]
+    per = g.groupby("frame").agg(v=("in_view", "any"), s=("detected", "any"))
+    per = per[per["v"]]
+    return int(per["s"].sum()), len(per)
 
 
 def _p(p) -> str:
