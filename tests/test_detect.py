@@ -358,8 +358,8 @@ def test_edge_refinement_removes_the_thin_quiet_zone_bias(rig):
     dark_floor = background(level=80, noise=3, gradient=5)
     c = square_corners_px((476, 650), 75, 0.5, rotation_deg=2)  # 5.4 px cells, 2.6 px quiet zone
     img = cv2.GaussianBlur(paste_marker(dark_floor, c), (0, 0), 0.6)
-    plain = _match(FusedDetector(cam, geom, aruco_params=ArucoParams(edge_refine=False)).detect(img),
-                   "forward")
+    plain = _match(FusedDetector(cam, geom, aruco_params=ArucoParams(corner_refinement="subpix",
+                                                                      edge_refine=False)).detect(img), "forward")
     edges = _match(FusedDetector(cam, geom).detect(img), "forward")
     e_plain = np.linalg.norm(plain.corners_px - c, axis=1).max()
     e_edges = np.linalg.norm(edges.corners_px - c, axis=1).max()
@@ -382,3 +382,25 @@ def test_refine_quad_edges_recovers_perturbed_corners(level):
     cm = square_corners_px((480, 200), 110, 0.45, mirrored=True, rotation_deg=7)
     out = refine_quad_edges(paste_marker(floor, cm), cm + rng.uniform(-0.8, 0.8, c.shape))
     assert np.linalg.norm(out - cm, axis=1).max() < 0.15
+
+
+def test_contour_refinement_keeps_the_acute_far_corner_of_a_near_oblique_marker(rig):
+    from mirrorbench.detect import ArucoParams
+
+    cam, geom = rig
+    # a near marker seen obliquely (the forward view 30 cm above the floor): the far edge short,
+    # its far-left corner acute. OpenCV's candidate polygon (approxPolyDP at 3 % of the
+    # perimeter) often cuts that tip: cornerSubPix then starts 12-17 px away along the top edge;
+    # the contour refinement fits lines to the contour's sides instead. 8 noise seeds.
+    c = np.array([[390.0, 500.0], [590.0, 508.0], [670.0, 580.0], [355.0, 570.0]])
+    fused = FusedDetector(cam, geom)
+    subpix = FusedDetector(cam, geom, aruco_params=ArucoParams(corner_refinement="subpix"))
+    sub_fail = 0
+    for seed in range(8):
+        img = cv2.GaussianBlur(paste_marker(background(level=106, noise=7.25, seed=seed), c), (0, 0), 1.1)
+        img = np.clip(img + np.random.default_rng(seed).normal(0, 4.67, img.shape), 0, 255).astype(np.uint8)
+        d = _match(fused.detect(img), "forward")
+        assert np.linalg.norm(d.corners_px - c, axis=1).max() < 0.6, seed
+        s = [x for x in subpix.detect(img) if x.marker == "outer"]
+        sub_fail += not s or np.linalg.norm(s[0].corners_px - c, axis=1).max() > 5.0
+    assert sub_fail >= 5

@@ -50,13 +50,26 @@ class ArucoParams:
       tracking ROI) looks for the same absolute size as the full frame. 28.8 px = OpenCV's
       default rate 0.03 of 960 px (a 7 px square, 1 px per cell: the decoding limit).
     - ``max_perimeter_rate``: OpenCV's ``maxMarkerPerimeterRate`` (4 = the region's perimeter).
-    - ``corner_refinement``: 'subpix' (default; ``cornerSubPix`` on the gray image, sub-pixel),
-      'contour', 'apriltag' or 'none'; ``corner_refinement_win`` (px half-window cap) and
-      ``relative_refinement_win`` (half-window as a fraction of the marker's cell, OpenCV >= 4.9),
-      ``corner_refinement_max_iter``, ``corner_refinement_min_accuracy`` (px). OpenCV's (5, 0.3)
-      leaves ~1 px errors on small, foreshortened markers (cells of 3 px give a 1 px window);
-      (3, 0.5) gave <= 0.6 px from 40 to 200 px sides on synthetic frames (sweep in the
-      detect tests' notes), so it is the default.
+    - ``corner_refinement``: 'contour' (default; OpenCV fits a line to each side of the
+      candidate's contour and intersects them), 'subpix' (``cornerSubPix`` on the gray image),
+      'apriltag' or 'none'; the edge-line fit below runs after either. 'subpix' refines from the
+      candidate polygon's vertices (``approxPolyDP`` at ``polygonal_approx_rate`` = 3 % of the
+      perimeter), and on a near marker seen obliquely that polygon cuts the acute far corner: on
+      renders with the camera 30 cm above the floor at 0.7-1.3 m one corner came out 13-20 px off
+      in 17 of 57 frames (``experiments/outer_inner.toml``, strict corners 40/57 with 'subpix',
+      53/57 with 'contour'); on the Table-1 renders 'contour' also found more (122 vs 115 of 192
+      frames, 119 vs 113 of the 144 markers >= 40 px) with fewer false detections (8 vs 15).
+      ``corner_refinement_win`` (px half-window cap) and ``relative_refinement_win`` (half-window
+      as a fraction of the marker's cell, OpenCV >= 4.9), ``corner_refinement_max_iter``,
+      ``corner_refinement_min_accuracy`` (px) apply to 'subpix': OpenCV's (5, 0.3) leaves ~1 px
+      errors on small, foreshortened markers (cells of 3 px give a 1 px window); (3, 0.5) gave
+      <= 0.6 px from 40 to 200 px sides on synthetic frames.
+    - ``polygonal_approx_rate``: OpenCV's ``polygonalApproxAccuracyRate`` (its default 0.03):
+      lower values keep acute corners but lose small markers (the inner one: 27 -> 1 of 55 in the
+      top view at 0.015), so the default stays.
+    - ``pre_blur_sigma`` (px, 0 = off): Gaussian blur of the view image before OpenCV (fewer noise
+      contours, 3x faster candidate search at 1 px) -- it lost 3-7 of 115 frames on the Table-1
+      renders, so it is off.
     - ``error_correction_rate``: fraction of the dictionary's correctable bits used (OpenCV 0.6).
     - ``edge_refine``: re-estimate the corners by fitting the border's four edges
       (:mod:`mirrorbench.detect.refine`) after ``cornerSubPix``, for markers with cells >= 3 px.
@@ -75,13 +88,14 @@ class ArucoParams:
     adaptive_constant: float = 7.0
     min_perimeter_px: float = 28.8
     max_perimeter_rate: float = 4.0
-    corner_refinement: str = "subpix"
+    corner_refinement: str = "contour"
     corner_refinement_win: int = 3
     relative_refinement_win: float = 0.5
     corner_refinement_max_iter: int = 30
     corner_refinement_min_accuracy: float = 0.05
     error_correction_rate: float = 0.6
     pre_blur_sigma: float = 0.0
+    polygonal_approx_rate: float = 0.03
     use_aruco3: bool = False
     aruco3_min_side_canonical: int = 32
     aruco3_min_length_ratio: float = 0.0
@@ -119,6 +133,7 @@ class ArucoParams:
         p.cornerRefinementMaxIterations = int(self.corner_refinement_max_iter)
         p.cornerRefinementMinAccuracy = float(self.corner_refinement_min_accuracy)
         p.errorCorrectionRate = float(self.error_correction_rate)
+        p.polygonalApproxAccuracyRate = float(self.polygonal_approx_rate)
         p.useAruco3Detection = bool(self.use_aruco3)
         p.minSideLengthCanonicalImg = int(self.aruco3_min_side_canonical)
         p.minMarkerLengthRatioOriginalImg = float(self.aruco3_min_length_ratio)
