@@ -11,8 +11,8 @@ machine is shared: each figure is the median over rounds of the mean time per fr
 - ``plain``: one such call on the frame;
 - ``authors``: :class:`AuthorsDetector` ("OpenCV + CRA (authors)");
 - ``fused``: :class:`FusedDetector` (both views, nested-marker completion, CRA where OpenCV
-  failed, the two views on two threads); ``fused_2win``: the previous defaults (ArUco windows
-  7 and 23, one thread), the recall reference;
+  failed, the two views on two threads); ``fused_2win``: the previous defaults (ArUco windows 7
+  and 23 in one pass, cornerSubPix, no nested-marker completion, one thread), the recall reference;
 - ``tracking``: the fused detector with ``tracking=True`` over each distance's 16-frame sequence
   (the tripod's jitter), timed on the distances where the fused detector finds the marker in
   every frame (where tracking applies), against the pair on the same frames.
@@ -169,8 +169,9 @@ def speed(args) -> int:
     cam, geom, marker = scene.camera_model(), scene.mirror_model().geometry(scene.camera_mount()), scene.marker_model()
     pair = PlainPair(cam, geom, marker)
     fused = FusedDetector(cam, geom, marker=marker)
-    fused2 = FusedDetector(cam, geom, marker=marker, threads=1,
-                           aruco_params=ArucoParams(adaptive_win_min=7, adaptive_win_max=23, adaptive_win_step=16))
+    fused2 = FusedDetector(cam, geom, marker=marker, threads=1, complete_nested=False, roi_margin=0.5,
+                           aruco_params=ArucoParams(adaptive_win_min=7, adaptive_win_max=23, adaptive_win_step=16,
+                                                    corner_refinement="subpix", fallback_win=0))
     tracking = FusedDetector(cam, geom, marker=marker, tracking=True)
     authors = AuthorsDetector(cam, geom, marker=marker)
 

@@ -2,8 +2,11 @@
 
 Priorities (Section 3.1), applied in each view (forward, mirror) separately:
 
-1. one OpenCV ArUco call on the view region; it finds the outer marker and, when resolved, the
-   inner one in the same pass. The outer marker ranks before the inner one in the output;
+1. one OpenCV ArUco call on the view region (one adaptive-threshold window); it finds the outer
+   marker and, when resolved, the inner one in the same pass. Where no view found the marker, a
+   second call with ``ArucoParams.fallback_win`` on the views where the first one rejected some
+   candidate (found something marker-like it could not decode). The outer marker ranks before
+   the inner one in the output;
 2. the nested marker completed (``complete_nested``): OpenCV (>= 4.9) keeps only the INNERMOST
    of nested candidates, so a frame whose inner marker is a candidate loses the enclosing outer
    one (mirror view at 0.9 m: outer 124 px, inner 18 px). When only the inner decoded, the outer
@@ -195,9 +198,14 @@ class FusedDetector:
         self.stats = _empty_stats()
 
     # ------------------------------------------------------------------ stages
-    def _opencv(self, gray, region: ViewRegion) -> list[Detection]:
+    def _opencv(self, gray, region: ViewRegion, fallback: bool = False, info: dict | None = None) -> list[Detection]:
+        """OpenCV on a region (``fallback``: the ``fallback_win`` pass instead of the main one),
+        then the nested marker completed; ``info['rejected']``: candidates OpenCV could not decode."""
         t0 = time.perf_counter()
-        dets = self.opencv.detect_region(gray, region)
+        window = self.opencv.params.fallback_win if fallback else None
+        if fallback and not window:
+            return []
+        dets = self.opencv.detect_region(gray, region, window=window, fallback=False, info=info)
         self._add(opencv_calls=1, opencv_time_s=time.perf_counter() - t0,
                   opencv_pixels=region.shape[0] * region.shape[1])
         dets = [d for d in dets if d.marker != "unknown" or self.keep_unknown]
@@ -277,7 +285,10 @@ class FusedDetector:
     def _search(self, gray, region: ViewRegion, view_region: ViewRegion | None = None) -> list[Detection]:
         """The two-stage search in one region: OpenCV, then CRA only if OpenCV found no nested
         marker (binarized at ``view_region``'s Otsu level when the region is a part of it)."""
-        dets = self._opencv(gray, region)
+        info = {}
+        dets = self._opencv(gray, region, info=info)
+        if not any(d.marker in ("outer", "inner") for d in dets) and info.get("rejected"):
+            dets = dets + self._opencv(gray, region, fallback=True)
         if any(d.marker in ("outer", "inner") for d in dets):
             return dets
         if self.use_cra and self.cra.params.region == "views":
@@ -305,9 +316,18 @@ class FusedDetector:
         """OpenCV on every view; then CRA on the views where it failed (with ``single_marker``:
         only when no view found the nested marker; a whole-frame CRA only when none did)."""
         self.stats["full_searches"] += 1
+        infos = {r.view: {} for r in self.layout.regions}
         per_view = dict(zip([r.view for r in self.layout.regions],
-                            self._map(lambda r: self._opencv(gray, r), self.layout.regions)))
+                            self._map(lambda r: self._opencv(gray, r, info=infos[r.view]), self.layout.regions)))
         found = {v for v, ds in per_view.items() if any(d.marker in ("outer", "inner") for d in ds)}
+        if self.opencv.params.fallback_win and not (self.single_marker and found):
+            # the second window only where the first found nothing but rejected some candidate
+            # (something marker-like that did not decode; on the Table-1 renders 349 of 352 views
+            # without a marker had none) and, with single_marker, only when no view found it
+            todo = [r for r in self.layout.regions if r.view not in found and infos[r.view].get("rejected")]
+            for r, ds in zip(todo, self._map(lambda r: self._opencv(gray, r, fallback=True), todo)):
+                per_view[r.view] = per_view[r.view] + ds
+            found = {v for v, ds in per_view.items() if any(d.marker in ("outer", "inner") for d in ds)}
         if self.use_cra and self.cra.params.region == "frame":
             if not found:
                 t0 = time.perf_counter()

@@ -44,6 +44,12 @@ class ArucoParams:
       earlier two windows (7, 23) -- 115 vs 114 of 192 frames with the marker in view, 113 vs
       112 of the 144 markers >= 40 px -- and on a synthetic sweep of 30-330 px markers, 3 gray
       levels, blur 0-2 px, 154 vs 155 of 180, at half the cost (``experiments/perf/detect_speed.py``).
+    - ``fallback_win`` (px, 0 = none): where the main window decodes nothing in a region, one more
+      pass with this window (before CRA). Each single window misses some markers the others get
+      (a 42 px floor marker at 3.6 m: found with 5, 7, 13, 23, missed with 9 and 11); the fallback
+      5 px window raised the Table-1 renders from 122 to 136 of 192 frames (119 -> 130 of the 144
+      markers >= 40 px; the two windows 7 + 23 together: 119) and the synthetic sweep from 154 to
+      164 of 180, for about 40 % more time on frames where nothing decodes.
     - ``adaptive_constant``: subtracted from the local mean before thresholding (OpenCV: 7).
     - ``min_perimeter_px``: smallest marker perimeter looked for. It is converted to OpenCV's
       ``minMarkerPerimeterRate`` relative to each region's larger side, so a crop (view region,
@@ -95,6 +101,7 @@ class ArucoParams:
     corner_refinement_min_accuracy: float = 0.05
     error_correction_rate: float = 0.6
     pre_blur_sigma: float = 0.0
+    fallback_win: int = 5
     polygonal_approx_rate: float = 0.03
     use_aruco3: bool = False
     aruco3_min_side_canonical: int = 32
@@ -197,15 +204,18 @@ class OpenCVArucoDetector:
         self._lock = threading.Lock()
         self.stats = {"calls": 0, "pixels": 0, "time_s": 0.0}
 
-    def _detector(self, max_side: int, min_perimeter_px=None, max_perimeter_px=None) -> cv2.aruco.ArucoDetector:
+    def _detector(self, max_side: int, min_perimeter_px=None, max_perimeter_px=None,
+                  window: int | None = None) -> cv2.aruco.ArucoDetector:
         # one detector per thread (views may be searched concurrently) and parameter set
         key = (threading.get_ident(), max_side,
                None if min_perimeter_px is None else round(float(min_perimeter_px), 1),
-               None if max_perimeter_px is None else round(float(max_perimeter_px), 1))
+               None if max_perimeter_px is None else round(float(max_perimeter_px), 1), window)
         det = self._detectors.get(key)
         if det is None:
-            det = cv2.aruco.ArucoDetector(self._dictionary, self.params.opencv_parameters(
-                max_side, self.scale, key[2], key[3]))
+            p = self.params.opencv_parameters(max_side, self.scale, key[2], key[3])
+            if window:
+                p.adaptiveThreshWinSizeMin = p.adaptiveThreshWinSizeMax = int(window)
+            det = cv2.aruco.ArucoDetector(self._dictionary, p)
             with self._lock:
                 if len(self._detectors) > 64:  # tracking ROIs vary in size: keep the cache small
                     self._detectors.clear()
@@ -213,13 +223,17 @@ class OpenCVArucoDetector:
         return det
 
     def detect_region(self, gray: np.ndarray, region: ViewRegion, min_perimeter_px: float | None = None,
-                      max_perimeter_px: float | None = None, image: np.ndarray | None = None) -> list[Detection]:
+                      max_perimeter_px: float | None = None, image: np.ndarray | None = None,
+                      window: int | None = None, fallback: bool = True, info: dict | None = None) -> list[Detection]:
         """Detect in one view region of a validated gray frame; corners in frame pixels.
 
         Keeps only quads whose centre lies on the region's side of the split. ``min_perimeter_px``
         / ``max_perimeter_px`` (frame pixels) bound the marker perimeter for this search only;
         ``image`` replaces the region's view image (same shape; e.g. masked), the refinement
-        still runs on ``gray``.
+        still runs on ``gray``; ``window`` replaces the adaptive-threshold windows by one;
+        ``fallback``: run the ``fallback_win`` pass when nothing decoded but some candidate was
+        rejected (a caller that schedules it itself passes False); ``info`` (a dict) receives
+        ``rejected``: the number of candidates OpenCV found but could not decode.
         """
         h, w = region.shape
         if h < 8 or w < 8:
@@ -228,7 +242,12 @@ class OpenCVArucoDetector:
         t0 = time.perf_counter()
         if self.params.pre_blur_sigma > 0:
             img = cv2.GaussianBlur(img, (0, 0), self.params.pre_blur_sigma)
-        corners, ids, _ = self._detector(max(h, w), min_perimeter_px, max_perimeter_px).detectMarkers(img)
+        corners, ids, rejected = self._detector(max(h, w), min_perimeter_px, max_perimeter_px, window).detectMarkers(img)
+        if (ids is None or len(ids) == 0) and len(rejected) and fallback and window is None and self.params.fallback_win:
+            corners, ids, rejected = self._detector(max(h, w), min_perimeter_px, max_perimeter_px,
+                                                    self.params.fallback_win).detectMarkers(img)
+        if info is not None:
+            info["rejected"] = len(rejected)
         with self._lock:
             self.stats["time_s"] += time.perf_counter() - t0
             self.stats["calls"] += 1
