@@ -14,9 +14,10 @@ Priorities (Section 3.1), applied in each view (forward, mirror) separately:
    homography scaled by 7, grown by ``nested_margin``), with the perimeter bounds set to
    0.5-2 x the predicted outer perimeter so the inner is no candidate there; when only the outer
    decoded and the inner would be at least ``inner_min_side_px`` on a side, the inner is looked
-   for around its predicted place (perimeter 0.5-2 x the inner's, so the outer is none). Each
-   found marker is decoded from its own pattern and refined like any OpenCV detection: the
-   outer is reported whenever it is resolvable, and both when both are;
+   for around its predicted place (perimeter 0.5-2 x the inner's, so the outer is none), on a
+   copy with the outer's cells around it painted white (two of them are black and touch its top
+   corners). Each found marker is decoded from its own pattern and its corners refined on the
+   real frame: the outer is reported whenever it is resolvable, and both when both are;
 3. only when OpenCV found neither the outer nor the inner marker, CRA runs on the same
    region -- and, with ``single_marker`` (default: the rig has one landing marker), only when
    no view found it, so an empty view costs no CRA while the marker is decoded in the other
@@ -27,7 +28,8 @@ Priorities (Section 3.1), applied in each view (forward, mirror) separately:
 
 Tracking mode (``tracking=True``, one nested marker assumed): the frame is first searched only
 in a region of interest around the last detection, in its view (the box grown by
-``roi_margin`` of its size plus ``roi_pad_px``), with the same stages; when the marker is
+``roi_margin`` of its size plus ``roi_pad_px``), with the same stages (the CRA binarized at the
+whole view's Otsu level: the ROI's own histogram is mostly the marker); when the marker is
 found there the rest of the frame is skipped, otherwise every view is searched in full. ``stats``
 counts every call and its time per stage, so the saving is measurable
 (``experiments/perf/detect_speed.py``).
