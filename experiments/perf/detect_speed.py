@@ -26,7 +26,7 @@ detection / frames with a marker in view; ``markers>=40px`` = correct / in-view 
 side is >= 40 px; false = detections matching no marker. The pair is scored with its decodes
 mapped back to frame pixels (the flipped copy's in the top view).
 
-Run: ``.venv/bin/python experiments/perf/detect_speed.py [--rounds 5] [--time-frames 4]``
+Run: ``.venv/bin/python experiments/perf/detect_speed.py [--rounds 5] [--time-frames 4] [--frames N]``
 (``--cra-sweep``: the CRA variants' recall on far synthetic markers instead; ``--rendered``: the
 fused detector's corner errors with ``cornerSubPix`` alone and with the edge refinement on
 64-spp renders, about a minute.)
@@ -47,9 +47,10 @@ ROOT = Path(__file__).resolve().parents[2]
 NEAR_M = (0.7, 0.9, 1.1)
 
 
-def table1_frames(distances=None, cache="cache", progress=True):
+def table1_frames(distances=None, cache="cache", progress=True, frames=None):
     """[(distance_m, frame, gray, gt_rows)] of experiments/table1.toml at ``distances`` (default:
-    its sweep plus the top-view distances), rendered through the experiment cache."""
+    its sweep plus the top-view distances), rendered through the experiment cache (``frames``
+    per distance: default the experiment's, which reuses ``make table1``'s datasets)."""
     from tqdm import tqdm
 
     from mirrorbench.bench.experiment import load_experiment, point_scene
@@ -65,7 +66,8 @@ def table1_frames(distances=None, cache="cache", progress=True):
     try:
         for d in tqdm(distances, desc="table1 frames", unit="point", disable=not progress):
             scene = point_scene(base, {"rig.distance_m": d}, exp.source, exp.variants)
-            ds = ensure_dataset(scene, ROOT / cache, exp.n_frames(), exp.n_spp(), exp.seed, pool)
+            spp = exp.n_spp() or scene.render.spp
+            ds = ensure_dataset(scene, ROOT / cache, frames or exp.n_frames(), spp, exp.seed, pool)
             _, gt = load_dataset(ds)
             for fi, g in gt.groupby("frame", sort=True):
                 rows = g.to_dict("records")
@@ -164,7 +166,7 @@ def speed(args) -> int:
     from mirrorbench.detect import ArucoParams, FusedDetector
     from mirrorbench.detect.authors import AuthorsDetector
 
-    frames, exp = table1_frames(progress=not args.quiet)
+    frames, exp = table1_frames(progress=not args.quiet, frames=args.frames)
     scene = exp.base_scene()
     cam, geom, marker = scene.camera_model(), scene.mirror_model().geometry(scene.camera_mount()), scene.marker_model()
     pair = PlainPair(cam, geom, marker)
@@ -207,8 +209,8 @@ def speed(args) -> int:
     counts = {k: (n_seq if ("tracked" in k or k == "tracking") else len(timed)) for k in full}
     wall, cpu = timed_rounds(full, counts, args.rounds)
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
-    print(f"Table-1 renders (experiments/table1.toml: {exp.n_frames()} frames x {len(per)} distances "
-          f"{min(per):g}-{max(per):g} m, {exp.n_spp()} spp, its realistic image pipeline), 960x720; cv2 "
+    print(f"Table-1 renders (experiments/table1.toml: {len(frames) // len(per)} frames x {len(per)} distances "
+          f"{min(per):g}-{max(per):g} m, {exp.n_spp() or scene.render.spp} spp, its image pipeline), 960x720; cv2 "
           f"{cv2.__version__}, OpenCV threads {cv2.getNumThreads()}, fused view threads {fused.threads}, "
           f"{os.cpu_count()} CPUs, load average {load:.1f} at the end")
     print(f"full frames: {len(timed)} ({args.time_frames} per distance, blind and far ones included); tracked: "
@@ -324,6 +326,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rounds", type=int, default=5)
     ap.add_argument("--time-frames", type=int, default=4, help="frames per distance in the timing")
+    ap.add_argument("--frames", type=int, default=None,
+                    help="frames per distance (default: the experiment's 16, the datasets `make table1` caches)")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
     ap.add_argument("--cra-sweep", action="store_true", help="CRA variants' recall instead of speed")
     ap.add_argument("--rendered", action="store_true", help="corner errors on rendered frames instead of speed")
