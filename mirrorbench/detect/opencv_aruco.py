@@ -70,6 +70,13 @@ class ArucoParams:
       ``corner_refinement_min_accuracy`` (px) apply to 'subpix': OpenCV's (5, 0.3) leaves ~1 px
       errors on small, foreshortened markers (cells of 3 px give a 1 px window); (3, 0.5) gave
       <= 0.6 px from 40 to 200 px sides on synthetic frames.
+    - ``subpix_after_contour``: with 'contour', on quads the edge fit below does not refine
+      (cells < 3 px), ``cornerSubPix`` (the window rule above, on the mean cell) from the
+      contour's corners: the contour lies on the adaptive threshold's boundary, ~1.3 px inside
+      the edge on foreshortened far markers (64-spp room renders at 3.8-4.2 m: max corner error
+      1.25-1.47 px with 'contour' alone, 0.4-0.9 px with this). On larger quads the edge fit does
+      better than cornerSubPix, which the thin quiet zone pulls outward (on the blurred 16-spp
+      Table-1 renders cornerSubPix there cost 13 of 136 frames).
     - ``polygonal_approx_rate``: OpenCV's ``polygonalApproxAccuracyRate`` (its default 0.03):
       lower values keep acute corners but lose small markers (the inner one: 27 -> 1 of 55 in the
       top view at 0.015), so the default stays.
@@ -100,6 +107,7 @@ class ArucoParams:
     corner_refinement_max_iter: int = 30
     corner_refinement_min_accuracy: float = 0.05
     error_correction_rate: float = 0.6
+    subpix_after_contour: bool = True
     pre_blur_sigma: float = 0.0
     fallback_win: int = 5
     polygonal_approx_rate: float = 0.03
@@ -154,13 +162,16 @@ class ArucoParams:
 EDGE_REFINE_MIN_CELL_PX = 3.0
 
 
+def edge_refinable(corners: np.ndarray, enabled: bool = True) -> bool:
+    """Whether :func:`maybe_edge_refine` refines this quad (its smaller cell >= ``EDGE_REFINE_MIN_CELL_PX``)."""
+    side = np.linalg.norm(np.roll(corners, -1, axis=0) - corners, axis=1)
+    return bool(enabled and side.min() / CELLS >= EDGE_REFINE_MIN_CELL_PX)
+
+
 def maybe_edge_refine(gray: np.ndarray, corners: np.ndarray, enabled: bool = True) -> np.ndarray:
     """Edge-fit refinement (frame pixels) for quads whose smaller cell is at least
     ``EDGE_REFINE_MIN_CELL_PX``."""
-    if not enabled:
-        return corners
-    side = np.linalg.norm(np.roll(corners, -1, axis=0) - corners, axis=1)
-    if side.min() / CELLS < EDGE_REFINE_MIN_CELL_PX:
+    if not edge_refinable(corners, enabled):
         return corners
     return refine_quad_edges(gray, corners)
 
@@ -222,6 +233,20 @@ class OpenCVArucoDetector:
                 self._detectors[key] = det
         return det
 
+    def _subpix(self, gray: np.ndarray, corners: np.ndarray) -> np.ndarray:
+        """``cv2.cornerSubPix`` from the contour-refined corners, OpenCV's window rule (half-window
+        ``relative_refinement_win`` of the mean cell, at most ``corner_refinement_win``, at least
+        1 px); a corner that moves by more than a cell keeps the contour's position."""
+        p = self.params
+        cell = float(np.linalg.norm(corners - np.roll(corners, -1, axis=0), axis=1).mean()) / CELLS
+        win = int(max(1, min(p.corner_refinement_win, p.relative_refinement_win * cell)))
+        pts = corners.astype(np.float32).reshape(-1, 1, 2).copy()
+        crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_MAX_ITER, p.corner_refinement_max_iter,
+                p.corner_refinement_min_accuracy)
+        ref = cv2.cornerSubPix(gray, pts, (win, win), (-1, -1), crit).reshape(4, 2).astype(np.float64)
+        ok = np.linalg.norm(ref - corners, axis=1) <= max(1.0, cell)
+        return np.where(ok[:, None], ref, corners)
+
     def detect_region(self, gray: np.ndarray, region: ViewRegion, min_perimeter_px: float | None = None,
                       max_perimeter_px: float | None = None, image: np.ndarray | None = None,
                       window: int | None = None, fallback: bool = True, info: dict | None = None) -> list[Detection]:
@@ -259,6 +284,9 @@ class OpenCVArucoDetector:
             frame_c = region.to_frame(np.asarray(c, dtype=np.float64).reshape(4, 2))
             if not self.layout.owns(region.view, frame_c):
                 continue
+            if (self.params.corner_refinement == "contour" and self.params.subpix_after_contour
+                    and not edge_refinable(frame_c, self.params.edge_refine)):
+                frame_c = self._subpix(gray, frame_c)
             frame_c = maybe_edge_refine(gray, frame_c, self.params.edge_refine)
             out.append(Detection(view=region.view, marker=classify(self.marker, int(i)), id=int(i),
                                  corners_px=frame_c, method="opencv", score=1.0))
