@@ -13,9 +13,10 @@ machine is shared: each figure is the median over rounds of the mean time per fr
 - ``fused``: :class:`FusedDetector` (both views, nested-marker completion, CRA where OpenCV
   failed, the two views on two threads); ``fused_2win``: the previous defaults (ArUco windows 7
   and 23 in one pass, cornerSubPix, no nested-marker completion, one thread), the recall reference;
-- ``tracking``: the fused detector with ``tracking=True`` over each distance's 16-frame sequence
-  (the tripod's jitter), timed on the distances where the fused detector finds the marker in
-  every frame (where tracking applies), against the pair on the same frames.
+- ``tracking``: the fused detector with ``tracking=True`` over each distance's frame sequence
+  (the tripod's jitter) on the distances where the fused detector finds the marker in every
+  frame (where tracking applies): the first frame starts the track (a full search, untimed),
+  the rest are timed against the pair on the same frames.
 
 Wall time is what the targets use; CPU time (process time, all threads summed) is printed too:
 it is the work done, the better figure on a loaded machine.
@@ -146,7 +147,8 @@ def recall(detector, frames, reset=None, per_frame=None):
 
 def timed_rounds(methods: dict, counts: dict, rounds: int) -> tuple[dict, dict]:
     """Median over ``rounds`` of each method's wall and CPU (process, all threads) time per frame,
-    the methods interleaved within every round."""
+    the methods interleaved within every round. A method returning (wall, cpu) seconds reports
+    its own times (it leaves an untimed set-up out)."""
     for fn in methods.values():  # warm-up
         fn()
     wall = {k: [] for k in methods}
@@ -154,9 +156,12 @@ def timed_rounds(methods: dict, counts: dict, rounds: int) -> tuple[dict, dict]:
     for _ in range(rounds):
         for k, fn in methods.items():
             c0, t0 = time.process_time(), time.perf_counter()
-            fn()
-            wall[k].append((time.perf_counter() - t0) / counts[k])
-            cpu[k].append((time.process_time() - c0) / counts[k])
+            own = fn()
+            dt, dc = time.perf_counter() - t0, time.process_time() - c0
+            if isinstance(own, tuple):
+                dt, dc = own
+            wall[k].append(dt / counts[k])
+            cpu[k].append(dc / counts[k])
     return ({k: statistics.median(v) for k, v in wall.items()}, {k: statistics.median(v) for k, v in cpu.items()})
 
 
@@ -190,21 +195,26 @@ def speed(args) -> int:
     timed = [f for d in per for f, _ in per[d][: args.time_frames]]
     # tracking: each distance's whole sequence where the fused detector finds the marker in every frame
     seqs = [[f for f, _ in per[d]] for d in per if all(ok for _, ok in per[d])]
-    n_seq = sum(len(s) for s in seqs)
+    n_seq = sum(len(s) - 1 for s in seqs)   # the first frame of a sequence starts the track, untimed
 
     def run_tracking():
+        wall = cpu = 0.0
         for seq in seqs:
             tracking.reset()
-            for f in seq:
+            tracking.detect(seq[0][2])
+            c0, t0 = time.process_time(), time.perf_counter()
+            for f in seq[1:]:
                 tracking.detect(f[2])
+            wall, cpu = wall + time.perf_counter() - t0, cpu + time.process_time() - c0
+        return wall, cpu
 
     full = {"pair": lambda: [pair.raw(f[2]) for f in timed],
             "plain": lambda: [pair.det.detectMarkers(f[2]) for f in timed],
             "authors": lambda: [authors.detect(f[2]) for f in timed],
             "fused_2win": lambda: [fused2.detect(f[2]) for f in timed],
             "fused": lambda: [fused.detect(f[2]) for f in timed],
-            "pair@tracked": lambda: [pair.raw(f[2]) for s in seqs for f in s],
-            "fused@tracked": lambda: [fused.detect(f[2]) for s in seqs for f in s],
+            "pair@tracked": lambda: [pair.raw(f[2]) for s in seqs for f in s[1:]],
+            "fused@tracked": lambda: [fused.detect(f[2]) for s in seqs for f in s[1:]],
             "tracking": run_tracking}
     counts = {k: (n_seq if ("tracked" in k or k == "tracking") else len(timed)) for k in full}
     wall, cpu = timed_rounds(full, counts, args.rounds)
