@@ -139,15 +139,39 @@ def test_inner_marker_classified_and_outer_ranked_first(rig, bg):
 
 
 # ----------------------------------------------------------------------------- CRA
-def test_diagonal_tests_paper_and_authors_variant():
+def test_diagonal_tests_paper_rule_and_the_authors_opposite_edge_rule():
+    # hand-computed: the authors' rule takes a = v0 - v1, b = v3 - v2 (opposite edges), la =
+    # sqrt(|ax^2 - ay^2|), lb likewise, and accepts |la - lb| < 30 px (absolute, at 960 px width)
     square = np.array([[0, 0], [10, 0], [10, 10], [0, 10]], float)
-    rect = np.array([[0, 0], [20, 0], [20, 10], [0, 10]], float)    # equal diagonals, unequal sides
-    kite = np.array([[0, 0], [10, -2], [30, 0], [10, 2]], float)    # diagonals 30 vs 4
+    trapezoid = np.array([[0, 0], [100, 0], [80, 50], [20, 50]], float)  # la 100, lb 60; diagonals equal
+    kite = np.array([[0, 0], [10, -2], [30, 0], [10, 2]], float)         # la 9.80, lb 19.90; diagonals 30 vs 4
+    diamond = np.array([[0, -50], [50, 0], [0, 50], [-50, 0]], float)    # 45 deg edges: la = lb = 0
     paper, authors = CRAParams(), CRAParams(diagonal_test="authors")
     assert diagonal_ok(square, paper) and diagonal_ok(square, authors)
-    assert diagonal_ok(rect, paper)           # the paper's rule only looks at diagonals
-    assert not diagonal_ok(rect, authors)     # sqrt(|20^2 - 10^2|) / 20 = 0.87 > 0.8
+    assert diagonal_ok(trapezoid, paper)            # the paper's rule only looks at diagonals
+    assert not diagonal_ok(trapezoid, authors)      # |100 - 60| = 40 >= 30
+    assert diagonal_ok(trapezoid, authors, scale=2.0)  # 30 px at 960 px is 60 px at 1920 px
     assert not diagonal_ok(kite, paper)
+    assert diagonal_ok(kite, authors)               # |9.80 - 19.90| = 10.1 < 30: small quads always pass
+    assert diagonal_ok(diamond, authors) and diagonal_ok(diamond, paper)
+    near = np.array([[0, 0], [100, 0], [85, 50], [15, 50]], float)       # la 100, lb 70.0...
+    assert not diagonal_ok(near, authors)           # |100 - 70| = 30 is not < 30
+    assert diagonal_ok(near + [[0, 0], [0, 0], [0.5, 0], [0, 0]], authors)  # lb 70.5: 29.5 < 30
+
+
+def test_cra_params_choices_and_the_authors_preset():
+    with pytest.raises(InputError, match="diagonal_test"):
+        CRAParams(diagonal_test="adjacent")
+    with pytest.raises(InputError, match="region"):
+        CRAParams(region="tiles")
+    a = CRAParams.authors()
+    assert (a.region, a.gray_conversion, a.measure_on, a.diagonal_test, a.select, a.corner_order) == (
+        "frame", "authors", "contour", "authors", "last", "authors")
+    assert a.authors_threshold_px == 30.0 and a.approx_eps_frac == 0.01 and a.close_kernel_px == 4
+    assert not (a.refine_corners or a.edge_refine or a.verify or a.require_convex)
+    d = CRAParams()
+    assert (d.region, d.diagonal_test, d.select, d.verify) == ("views", "paper", "best", True)
+    assert CRAParams.authors(authors_threshold_px=20.0).authors_threshold_px == 20.0
 
 
 def test_corner_order_helpers():
@@ -334,8 +358,8 @@ def test_edge_refinement_removes_the_thin_quiet_zone_bias(rig):
     dark_floor = background(level=80, noise=3, gradient=5)
     c = square_corners_px((476, 650), 75, 0.5, rotation_deg=2)  # 5.4 px cells, 2.6 px quiet zone
     img = cv2.GaussianBlur(paste_marker(dark_floor, c), (0, 0), 0.6)
-    plain = _match(FusedDetector(cam, geom, aruco_params=ArucoParams(edge_refine=False)).detect(img),
-                   "forward")
+    plain = _match(FusedDetector(cam, geom, aruco_params=ArucoParams(corner_refinement="subpix",
+                                                                      edge_refine=False)).detect(img), "forward")
     edges = _match(FusedDetector(cam, geom).detect(img), "forward")
     e_plain = np.linalg.norm(plain.corners_px - c, axis=1).max()
     e_edges = np.linalg.norm(edges.corners_px - c, axis=1).max()
@@ -358,3 +382,25 @@ def test_refine_quad_edges_recovers_perturbed_corners(level):
     cm = square_corners_px((480, 200), 110, 0.45, mirrored=True, rotation_deg=7)
     out = refine_quad_edges(paste_marker(floor, cm), cm + rng.uniform(-0.8, 0.8, c.shape))
     assert np.linalg.norm(out - cm, axis=1).max() < 0.15
+
+
+def test_contour_refinement_keeps_the_acute_far_corner_of_a_near_oblique_marker(rig):
+    from mirrorbench.detect import ArucoParams
+
+    cam, geom = rig
+    # a near marker seen obliquely (the forward view 30 cm above the floor): the far edge short,
+    # its far-left corner acute. OpenCV's candidate polygon (approxPolyDP at 3 % of the
+    # perimeter) often cuts that tip: cornerSubPix then starts 12-17 px away along the top edge;
+    # the contour refinement fits lines to the contour's sides instead. 8 noise seeds.
+    c = np.array([[390.0, 500.0], [590.0, 508.0], [670.0, 580.0], [355.0, 570.0]])
+    fused = FusedDetector(cam, geom)
+    subpix = FusedDetector(cam, geom, aruco_params=ArucoParams(corner_refinement="subpix"))
+    sub_fail = 0
+    for seed in range(8):
+        img = cv2.GaussianBlur(paste_marker(background(level=106, noise=7.25, seed=seed), c), (0, 0), 1.1)
+        img = np.clip(img + np.random.default_rng(seed).normal(0, 4.67, img.shape), 0, 255).astype(np.uint8)
+        d = _match(fused.detect(img), "forward")
+        assert np.linalg.norm(d.corners_px - c, axis=1).max() < 0.6, seed
+        s = [x for x in subpix.detect(img) if x.marker == "outer"]
+        sub_fail += not s or np.linalg.norm(s[0].corners_px - c, axis=1).max() > 5.0
+    assert sub_fail >= 5

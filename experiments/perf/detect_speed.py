@@ -1,27 +1,37 @@
-"""Detector speed on 960x720 frames with one nested marker in view (ratios measured side by side).
+"""Detector speed and recall on the Table-1 renders, side by side in one process (``make bench``).
 
-Compares, on the same gray frames and in the same process, interleaved round by round (the
-machine is shared, so each figure is the median over rounds):
+Frames: ``experiments/table1.toml`` exactly (its scene, realistic image pipeline, frames, spp and
+seed), at the Table-1 distances 1.6-4.2 m plus 0.7, 0.9 and 1.1 m (the top view), rendered
+through the experiment cache (``cache/``; ``make table1`` fills the same cache, so after it only
+the three near points render: ~3 min here, once). Compared, interleaved round by round (the
+machine is shared: each figure is the median over rounds of the mean time per frame):
 
-- ``plain``: one ``cv2.aruco.ArucoDetector(DICT_5X5_50, DetectorParameters()).detectMarkers``
-  call on the full frame (OpenCV defaults) -- the baseline;
-- ``fused``: :class:`FusedDetector` (both views, mirror view flipped, CRA where OpenCV failed);
-- ``fused_tracking``: the same with ``tracking=True`` on a smoothly moving marker;
-- ``opencv_only``: ``FusedDetector(use_cra=False)``.
+- ``pair``: OpenCV defaults (``cv2.aruco.ArucoDetector(DICT_5X5_50, DetectorParameters())``)
+  on the frame plus on its flipped copy: the baseline of the speed targets;
+- ``plain``: one such call on the frame;
+- ``authors``: :class:`AuthorsDetector` ("OpenCV + CRA (authors)");
+- ``fused``: :class:`FusedDetector` (both views, nested-marker completion, CRA where OpenCV
+  failed, the two views on two threads); ``fused_2win``: the previous defaults (ArUco windows 7
+  and 23 in one pass, cornerSubPix, no nested-marker completion, one thread), the recall reference;
+- ``tracking``: the fused detector with ``tracking=True`` over each distance's frame sequence
+  (the tripod's jitter) on the distances where the fused detector finds the marker in every
+  frame (where tracking applies): the first frame starts the track (a full search, untimed),
+  the rest are timed against the pair on the same frames.
 
-Frames: synthetic (``mirrorbench.detect.synthetic``), the marker's outer side 40-150 px moving
-along a path, half of the sequence in the forward view, half in the mirror view (flipped).
+Wall time is what the targets use; CPU time (process time, all threads summed) is printed too:
+it is the work done, the better figure on a loaded machine.
 
-Run: ``.venv/bin/python experiments/perf/detect_speed.py [--rounds 7] [--frames 60]``
+Recall: every ground-truth marker in view is scored with :func:`mirrorbench.bench.scoring.score_frame`
+(strict: corners within max(2 px, 5 % of the side)); ``frames`` = frames with a correct
+detection / frames with a marker in view; ``markers>=40px`` = correct / in-view markers whose
+side is >= 40 px; false = detections matching no marker. The pair is scored with its decodes
+mapped back to frame pixels (the flipped copy's in the top view).
 
-``--cra-sweep`` instead compares, on far/blurred synthetic markers (light floor), the recall of
-OpenCV alone, CRA with the paper's diagonal rule, CRA with the authors' variant, and CRA with
-the optional eps fallback, plus false quads on marker-free frames with dark distractor boxes.
-
-``--rendered`` instead renders Table-1 frames (full resolution, 64 spp; mirror view at 0.7 and
-1.0 m, forward view at 2.8-4.2 m) and prints the fused detector's corner errors against
-the analytic ground truth, with ``cornerSubPix`` alone and with the edge refinement (the
-default), in about a minute.
+Run: ``.venv/bin/python experiments/perf/detect_speed.py [--rounds 5] [--time-frames 4] [--frames N]``
+(``--cra-sweep``: the CRA variants' recall on far synthetic markers instead; ``--rendered``: the
+fused detector's corner errors with ``cornerSubPix`` alone and with the edge refinement on
+64-spp renders, about a minute.)
+Targets (issue): fused >= 3x the pair on full frames, tracking >= 10x, no recall lost.
 """
 
 from __future__ import annotations
@@ -29,42 +39,223 @@ from __future__ import annotations
 import argparse
 import statistics
 import time
+from pathlib import Path
 
 import cv2
 import numpy as np
 
-from mirrorbench.detect import FusedDetector
-from mirrorbench.detect.synthetic import background, paste_marker, square_corners_px
-from mirrorbench.optics import CameraModel, CameraMount, MirrorModel
+ROOT = Path(__file__).resolve().parents[2]
+NEAR_M = (0.7, 0.9, 1.1)
 
 
-def make_frames(n: int, seed: int = 0) -> tuple[list[np.ndarray], list[str]]:
-    """``n`` frames: a marker moving smoothly, first half forward view, second half mirror view."""
-    bg = background(seed=seed)
-    frames, views = [], []
-    half = n // 2
-    for k in range(n):
-        s = (k % half) / max(1, half - 1)
-        side = 40 + 110 * s
-        if k < half:
-            c = square_corners_px((250 + 400 * s, 640 - 180 * s), side, 0.55, rotation_deg=5 * s)
-            views.append("forward")
-        else:
-            c = square_corners_px((700 - 400 * s, 60 + 200 * s), side, 0.7, mirrored=True,
-                                  rotation_deg=-5 * s)
-            views.append("mirror")
-        frames.append(paste_marker(bg, c, supersample=2))
-    return frames, views
+def table1_frames(distances=None, cache="cache", progress=True, frames=None):
+    """[(distance_m, frame, gray, gt_rows)] of experiments/table1.toml at ``distances`` (default:
+    its sweep plus the top-view distances), rendered through the experiment cache (``frames``
+    per distance: default the experiment's, which reuses ``make table1``'s datasets)."""
+    from tqdm import tqdm
+
+    from mirrorbench.bench.experiment import load_experiment, point_scene
+    from mirrorbench.bench.runner import RendererPool, ensure_dataset
+    from mirrorbench.dataset.reader import load_dataset
+
+    exp = load_experiment(ROOT / "experiments" / "table1.toml")
+    base = exp.base_scene()
+    if distances is None:
+        distances = list(NEAR_M) + [p["rig.distance_m"] for p in exp.points()]
+    pool = RendererPool()
+    out = []
+    try:
+        for d in tqdm(distances, desc="table1 frames", unit="point", disable=not progress):
+            scene = point_scene(base, {"rig.distance_m": d}, exp.source, exp.variants)
+            spp = exp.n_spp() or scene.render.spp
+            ds = ensure_dataset(scene, ROOT / cache, frames or exp.n_frames(), spp, exp.seed, pool)
+            _, gt = load_dataset(ds)
+            for fi, g in gt.groupby("frame", sort=True):
+                rows = g.to_dict("records")
+                for r in rows:
+                    r["corners_px"] = np.asarray(r["corners_px"], float).reshape(4, 2)
+                gray = cv2.imread(str(Path(ds) / rows[0]["image"]), cv2.IMREAD_GRAYSCALE)
+                out.append((float(d), int(fi), gray, rows))
+    finally:
+        pool.close()
+    return out, exp
+
+
+class PlainPair:
+    """OpenCV defaults on the frame and on its flipped copy; decodes as Detections (frame pixels)."""
+
+    def __init__(self, camera, geometry, marker):
+        from mirrorbench.detect import ViewLayout
+
+        self.det = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_5X5_50),
+                                           cv2.aruco.DetectorParameters())
+        self.layout = ViewLayout(camera, geometry)
+        self.marker = marker
+
+    def raw(self, gray):
+        self.det.detectMarkers(gray)
+        self.det.detectMarkers(gray[::-1].copy())
+
+    def detect(self, gray):
+        from mirrorbench.detect.opencv_aruco import classify
+        from mirrorbench.detect.types import Detection
+
+        h = gray.shape[0]
+        out = []
+        for img, flip in ((gray, False), (np.ascontiguousarray(gray[::-1]), True)):
+            corners, ids, _ = self.det.detectMarkers(img)
+            if ids is None:
+                continue
+            for c, i in zip(corners, ids.ravel()):
+                q = np.asarray(c, float).reshape(4, 2).copy()
+                if flip:
+                    q[:, 1] = h - 1 - q[:, 1]
+                view = str(self.layout.view_of(q.mean(0))[0])
+                if (view == "mirror") != flip:
+                    continue  # the mirror view decodes only in the flipped copy, the forward one only unflipped
+                kind = classify(self.marker, int(i))
+                if kind != "unknown":
+                    out.append(Detection(view=view, marker=kind, id=int(i), corners_px=q, method="opencv"))
+        return out
+
+
+def recall(detector, frames, reset=None, per_frame=None):
+    """(frames ok, frames with a marker, markers>=40px ok, markers>=40px, false detections);
+    ``per_frame`` (a list) receives each frame's success flag."""
+    from mirrorbench.bench import scoring
+
+    fo = fv = mo = mv = fp = 0
+    last_d = None
+    for d, _, gray, rows in frames:
+        if reset is not None and d != last_d:
+            reset()
+            last_d = d
+        dets = detector.detect(gray)
+        gs, ds = scoring.score_frame(dets, rows)
+        vis = [i for i, r in enumerate(rows) if r["in_view"]]
+        big = [i for i in vis if rows[i]["side_px"] >= 40]
+        ok = any(gs[i]["detected"] for i in vis)
+        fv += bool(vis)
+        fo += ok
+        mv += len(big)
+        mo += sum(gs[i]["detected"] for i in big)
+        fp += sum(s["false_positive"] for s in ds)
+        if per_frame is not None:
+            per_frame.append(ok)
+    return fo, fv, mo, mv, fp
+
+
+def timed_rounds(methods: dict, counts: dict, rounds: int) -> tuple[dict, dict]:
+    """Median over ``rounds`` of each method's wall and CPU (process, all threads) time per frame,
+    the methods interleaved within every round. A method returning (wall, cpu) seconds reports
+    its own times (it leaves an untimed set-up out)."""
+    for fn in methods.values():  # warm-up
+        fn()
+    wall = {k: [] for k in methods}
+    cpu = {k: [] for k in methods}
+    for _ in range(rounds):
+        for k, fn in methods.items():
+            c0, t0 = time.process_time(), time.perf_counter()
+            own = fn()
+            dt, dc = time.perf_counter() - t0, time.process_time() - c0
+            if isinstance(own, tuple):
+                dt, dc = own
+            wall[k].append(dt / counts[k])
+            cpu[k].append(dc / counts[k])
+    return ({k: statistics.median(v) for k, v in wall.items()}, {k: statistics.median(v) for k, v in cpu.items()})
+
+
+def speed(args) -> int:
+    import os
+
+    from mirrorbench.detect import ArucoParams, FusedDetector
+    from mirrorbench.detect.authors import AuthorsDetector
+
+    frames, exp = table1_frames(progress=not args.quiet, frames=args.frames)
+    scene = exp.base_scene()
+    cam, geom, marker = scene.camera_model(), scene.mirror_model().geometry(scene.camera_mount()), scene.marker_model()
+    pair = PlainPair(cam, geom, marker)
+    fused = FusedDetector(cam, geom, marker=marker)
+    fused2 = FusedDetector(cam, geom, marker=marker, threads=1, complete_nested=False, roi_margin=0.5,
+                           aruco_params=ArucoParams(adaptive_win_min=7, adaptive_win_max=23, adaptive_win_step=16,
+                                                    corner_refinement="subpix", fallback_win=0))
+    tracking = FusedDetector(cam, geom, marker=marker, tracking=True)
+    authors = AuthorsDetector(cam, geom, marker=marker)
+
+    # recall on every frame
+    ok_fused: list[bool] = []
+    rec = {"pair": recall(pair, frames), "authors": recall(authors, frames),
+           "fused": recall(fused, frames, per_frame=ok_fused), "fused_2win": recall(fused2, frames),
+           "tracking": recall(tracking, frames, reset=tracking.reset)}
+
+    # full frames: the first --time-frames frames of each distance (blind and far ones included)
+    per: dict[float, list] = {}
+    for f, ok in zip(frames, ok_fused):
+        per.setdefault(f[0], []).append((f, ok))
+    timed = [f for d in per for f, _ in per[d][: args.time_frames]]
+    # tracking: each distance's whole sequence where the fused detector finds the marker in every frame
+    seqs = [[f for f, _ in per[d]] for d in per if all(ok for _, ok in per[d])]
+    n_seq = sum(len(s) - 1 for s in seqs)   # the first frame of a sequence starts the track, untimed
+
+    def run_tracking():
+        wall = cpu = 0.0
+        for seq in seqs:
+            tracking.reset()
+            tracking.detect(seq[0][2])
+            c0, t0 = time.process_time(), time.perf_counter()
+            for f in seq[1:]:
+                tracking.detect(f[2])
+            wall, cpu = wall + time.perf_counter() - t0, cpu + time.process_time() - c0
+        return wall, cpu
+
+    full = {"pair": lambda: [pair.raw(f[2]) for f in timed],
+            "plain": lambda: [pair.det.detectMarkers(f[2]) for f in timed],
+            "authors": lambda: [authors.detect(f[2]) for f in timed],
+            "fused_2win": lambda: [fused2.detect(f[2]) for f in timed],
+            "fused": lambda: [fused.detect(f[2]) for f in timed],
+            "pair@tracked": lambda: [pair.raw(f[2]) for s in seqs for f in s[1:]],
+            "fused@tracked": lambda: [fused.detect(f[2]) for s in seqs for f in s[1:]],
+            "tracking": run_tracking}
+    counts = {k: (n_seq if ("tracked" in k or k == "tracking") else len(timed)) for k in full}
+    wall, cpu = timed_rounds(full, counts, args.rounds)
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    print(f"Table-1 renders (experiments/table1.toml: {len(frames) // len(per)} frames x {len(per)} distances "
+          f"{min(per):g}-{max(per):g} m, {exp.n_spp() or scene.render.spp} spp, its image pipeline), 960x720; cv2 "
+          f"{cv2.__version__}, OpenCV threads {cv2.getNumThreads()}, fused view threads {fused.threads}, "
+          f"{os.cpu_count()} CPUs, load average {load:.1f} at the end")
+    print(f"full frames: {len(timed)} ({args.time_frames} per distance, blind and far ones included); tracked: "
+          f"{n_seq} frames = the {len(seqs)} distances where the fused detector finds the marker in every frame "
+          f"({', '.join(f'{s[0][0]:g}' for s in seqs)} m); {args.rounds} interleaved rounds, median of the per-round mean")
+    print(f"{'method':14s} {'wall ms':>8s} {'pair/it':>8s} {'cpu ms':>8s} {'pair/it':>8s}")
+    for k, base in (("pair", "pair"), ("plain", "pair"), ("authors", "pair"), ("fused_2win", "pair"), ("fused", "pair"),
+                    ("pair@tracked", "pair@tracked"), ("fused@tracked", "pair@tracked"), ("tracking", "pair@tracked")):
+        print(f"{k:14s} {wall[k] * 1e3:8.2f} {wall[base] / wall[k]:8.2f} {cpu[k] * 1e3:8.2f} {cpu[base] / cpu[k]:8.2f}")
+    print()
+    print(f"recall on all {len(frames)} frames (strict corners: max(2 px, 5 % of the side)):")
+    print(f"{'detector':12s} {'frames':>12s} {'markers>=40px':>14s} {'false':>6s}")
+    for k, (fo, fv, mo, mv, fp) in rec.items():
+        print(f"{k:12s} {fo:5d}/{fv:<6d} {mo:7d}/{mv:<6d} {fp:6d}")
+    r_full, r_trk = wall["pair"] / wall["fused"], wall["pair@tracked"] / wall["tracking"]
+    ok_speed = r_full >= 3.0 and r_trk >= 10.0
+    ok_recall = rec["fused"][0] >= rec["fused_2win"][0] and rec["fused"][2] >= rec["fused_2win"][2]
+    print(f"ratio (wall) fused / pair {r_full:.2f}x (target >= 3), tracking / pair {r_trk:.2f}x (target >= 10): "
+          f"{'met' if ok_speed else 'NOT met'}; cpu: {cpu['pair'] / cpu['fused']:.2f}x, "
+          f"{cpu['pair@tracked'] / cpu['tracking']:.2f}x; recall vs the 2-window reference: "
+          f"{'no loss' if ok_recall else 'LOSS'}")
+    return 0
 
 
 def cra_sweep() -> int:
     """Recall of OpenCV / CRA variants on far markers; false positives on distractor frames."""
-    from mirrorbench.detect import CRADetector, CRAParams, OpenCVArucoDetector
+    from mirrorbench.detect import CRADetector, CRAParams, FusedDetector, OpenCVArucoDetector
+    from mirrorbench.detect.synthetic import background, paste_marker, square_corners_px
+    from mirrorbench.optics import CameraModel, CameraMount, MirrorModel
 
     cam = CameraModel.tello()
     geom = MirrorModel().geometry(CameraMount())
     floor = background(level=200, noise=3, gradient=5)
-    variants = {"paper": CRAParams(), "authors": CRAParams(diagonal_test="authors"),
+    variants = {"paper": CRAParams(), "authors rule": CRAParams(diagonal_test="authors"),
+                "authors (preset)": CRAParams.authors(),
                 "paper+eps_fallback": CRAParams(approx_eps_fallback=(0.02, 0.03))}
     ocv = OpenCVArucoDetector(cam, geom)
     cras = {k: CRADetector(cam, geom, params=v) for k, v in variants.items()}
@@ -143,8 +334,11 @@ def rendered_corner_errors(distances=(0.7, 1.0, 2.8, 3.2, 3.6, 4.2), spp: int = 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--rounds", type=int, default=7)
-    ap.add_argument("--frames", type=int, default=60)
+    ap.add_argument("--rounds", type=int, default=5)
+    ap.add_argument("--time-frames", type=int, default=4, help="frames per distance in the timing")
+    ap.add_argument("--frames", type=int, default=None,
+                    help="frames per distance (default: the experiment's 16, the datasets `make table1` caches)")
+    ap.add_argument("--quiet", action="store_true", help="no progress bar")
     ap.add_argument("--cra-sweep", action="store_true", help="CRA variants' recall instead of speed")
     ap.add_argument("--rendered", action="store_true", help="corner errors on rendered frames instead of speed")
     args = ap.parse_args(argv)
@@ -152,55 +346,7 @@ def main(argv=None) -> int:
         return cra_sweep()
     if args.rendered:
         return rendered_corner_errors()
-
-    cam = CameraModel.tello()
-    geom = MirrorModel().geometry(CameraMount())
-    frames, views = make_frames(args.frames)
-    plain = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_5X5_50),
-                                    cv2.aruco.DetectorParameters())
-    fused = FusedDetector(cam, geom)
-    tracking = FusedDetector(cam, geom, tracking=True)
-    opencv_only = FusedDetector(cam, geom, use_cra=False)
-
-    def found_plain(f):
-        _, ids, _ = plain.detectMarkers(f)
-        return ids is not None and 35 in ids.ravel()
-
-    def found_fused(det):
-        return lambda f: det.best(det.detect(f)) is not None
-
-    methods = {"plain": found_plain, "fused": found_fused(fused),
-               "fused_tracking": found_fused(tracking), "opencv_only": found_fused(opencv_only)}
-    times = {k: [] for k in methods}
-    hits = {k: 0 for k in methods}
-    for fn in methods.values():  # warm-up (and kernel caches)
-        fn(frames[0])
-    for r in range(args.rounds):
-        for name, fn in methods.items():
-            if name == "fused_tracking":
-                tracking.reset()
-            t0 = time.perf_counter()
-            ok = [fn(f) for f in frames]
-            times[name].append((time.perf_counter() - t0) / len(frames))
-            if r == 0:
-                hits[name] = sum(ok)
-    med = {k: statistics.median(v) for k, v in times.items()}
-    print(f"frames 960x720, {len(frames)} per round, {args.rounds} rounds (median), "
-          f"cv2 {cv2.__version__}, threads {cv2.getNumThreads()}")
-    print(f"{'method':16s} {'ms/frame':>9s} {'frames/s':>9s} {'x plain':>8s} {'found':>7s}")
-    for k in methods:
-        print(f"{k:16s} {med[k] * 1e3:9.2f} {1.0 / med[k]:9.1f} {med['plain'] / med[k]:8.2f} "
-              f"{hits[k]:3d}/{len(frames)}")
-    print(f"tracking gain over full-frame fused: {med['fused'] / med['fused_tracking']:.2f}x")
-    st = fused.stats
-    print(f"fused stage counts over all rounds: opencv calls {st['opencv_calls']} "
-          f"({st['opencv_time_s'] * 1e3 / max(1, st['opencv_calls']):.2f} ms each), cra calls "
-          f"{st['cra_calls']} ({st['cra_time_s'] * 1e3 / max(1, st['cra_calls']):.2f} ms each), "
-          f"frames {st['frames']}")
-    ts = tracking.stats
-    print(f"tracking: roi searches {ts['roi_searches']}, hits {ts['roi_hits']}, "
-          f"full searches {ts['full_searches']}")
-    return 0
+    return speed(args)
 
 
 if __name__ == "__main__":

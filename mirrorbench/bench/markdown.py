@@ -9,7 +9,8 @@ import math
 import os
 
 #: Report label of each detector name.
-METHOD_ROWS = {"opencv+cra": "OpenCV + CRA", "opencv": "OpenCV", "cra": "CRA", "gt": "GT corners"}
+METHOD_ROWS = {"opencv+cra": "OpenCV + CRA", "opencv": "OpenCV", "opencv+cra_authors": "OpenCV + CRA (authors)",
+               "cra": "CRA", "gt": "GT corners"}
 
 
 def fmt(v, nd=2):

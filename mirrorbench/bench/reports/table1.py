@@ -18,6 +18,10 @@ from mirrorbench.bench.results import camera_of, scene_from_info
 from mirrorbench.errors import InputError
 
 
+#: Table 1 rows in order (a run holds any subset): the fused detector, OpenCV alone, the authors' loop.
+TABLE1_DETECTORS = ("opencv+cra", "opencv", "opencv+cra_authors")
+
+
 def write(info, frames, poses, dets, pts, out):
     import pandas as pd
 
@@ -31,7 +35,7 @@ def write(info, frames, poses, dets, pts, out):
 
     def layout(value):
         rows = []
-        for det in [d for d in ("opencv+cra", "opencv") if d in set(pts["detector"])]:
+        for det in [d for d in TABLE1_DETECTORS if d in set(pts["detector"])]:
             g = pts[pts["detector"] == det].set_index("distance_cm")
             rows.append({"method": METHOD_ROWS.get(det, det),
                          **{f"{d} cm": (np.nan if g.loc[d, "blind"] else g.loc[d, value]) for d in dist_cm}})
@@ -86,7 +90,7 @@ def write(info, frames, poses, dets, pts, out):
                 for k, v in PAPER_TABLE1.items()}
     plots.detection_plots(pts, info, out, "distance_cm", "horizontal distance camera -> marker centre (cm)", 1.0,
                 reference_eff=ref_eff, reference_rate=ref_rate)
-    return _readme(info, pts, eff, rate, views, grid, nominal, nom, cov, dist_cm, frames, scene)
+    return _readme(info, pts, eff, rate, views, grid, nominal, nom, cov, dist_cm, frames, scene, dets)
 
 
 EFFECT_NAMES = {"sensor": "sensor noise and exposure", "video": "H.264 compression", "motion": "motion blur"}
@@ -106,8 +110,8 @@ def _list(items) -> str:
     return ", ".join(items[:-1]) + (" and " if len(items) > 1 else "") + (items[-1] if items else "")
 
 
-def _readme(info, pts, eff, rate, views, grid, nominal, nom, cov, dist_cm, frames, scene):
-    dets = [d for d in ("opencv+cra", "opencv") if d in set(pts["detector"])]
+def _readme(info, pts, eff, rate, views, grid, nominal, nom, cov, dist_cm, frames, scene, det_table=None):
+    dets = [d for d in TABLE1_DETECTORS if d in set(pts["detector"])]
     eff_on = effects(info)
     missing = [EFFECT_NAMES[e] for e in ("sensor", "video", "motion") if e not in eff_on]
     n_paper = len(PAPER_DISTANCES_CM)
@@ -336,8 +340,135 @@ def _readme(info, pts, eff, rate, views, grid, nominal, nom, cov, dist_cm, frame
            "- **Image pipeline.** These frames went through " + effects_phrase(info)
            + (f"; not modelled: {_list(missing)}" if missing else "")
            + ". `reports/realism/` shows what each effect does on its own." if eff_on else ""), ""]
+    if det_table is not None and "opencv+cra_authors" in dets:
+        L += _three_detectors(pts, frames, det_table)
     L += [rerun_line(info), ""]
     return "\n".join(L)
+
+
+def _three_detectors(pts, frames, det_table) -> list[str]:
+    """The section comparing OpenCV + CRA, OpenCV and the authors' loop (claims, false positives,
+    where each CRA's successes come from, the floor marker's contour); every number from the tables."""
+    from mirrorbench.bench import detection_analysis as da
+    from mirrorbench.bench.analysis import frame_outcomes, paired_detection
+
+    dets = [d for d in TABLE1_DETECTORS if d in set(pts["detector"])]
+    claims = da.detector_claims(frames, det_table, dets).set_index("detector")
+    cm = {d: pts[pts["detector"] == d].drop_duplicates("point").set_index("point")["distance_cm"] for d in dets}
+    L = ["## The three detectors: claims, false positives and where the CRA gain comes from", "",
+         "*OpenCV + CRA (authors)* is the authors' loop as their public code runs it "
+         "(`mirrorbench/detect/authors.py`): OpenCV's default ArUco detector on the frame with its top half "
+         "flipped at H / 2, then -- only where nothing decoded -- their CRA (`CRAParams.authors()`) on the whole "
+         "unflipped frame: one Otsu threshold, the last 4-vertex contour passing their tests, no verification. "
+         "A *claim* is a frame with any detection: what a count without ground truth, like the paper's, calls a "
+         "recognition. A *false* detection matches no marker in its view.", ""]
+    rows = []
+    for d in dets:
+        c = claims.loc[d]
+        rows.append([METHOD_ROWS[d], wilson_text(c["n_success"], c["n_visible"]), f"{c['n_claimed']}/{c['n_frames']}",
+                     f"{c['n_claimed_blind']}/{c['n_frames'] - c['n_visible']}", f"{c['n_false']} ({c['n_false_cra']})",
+                     str(c["n_correct_cra"])])
+    L += [md_table(["detector", "visible frames correct [95 % CI]", "frames claimed / all",
+                    "claims on frames with no marker in view", "false detections (of them CRA)", "correct CRA quads"],
+                   rows), ""]
+    oc = frame_outcomes(frames, ("point",))
+    oc = oc[oc["visible"]].set_index(["point", "frame", "detector"])["success"].unstack("detector")
+    for other in [d for d in ("opencv+cra", "opencv") if d in dets]:
+        pr = paired_detection(oc["opencv+cra_authors"].to_numpy(bool), oc[other].to_numpy(bool))
+        L.append(f"- **Authors' loop vs {METHOD_ROWS[other]}** on the same {pr['n']} visible frames: "
+                 f"{pr['diff']:+.2f} (95 % CI {pr['diff_lo']:+.2f} to {pr['diff_hi']:+.2f}; {pr['n10']} frames only "
+                 f"the authors' loop gets, {pr['n01']} only {METHOD_ROWS[other]}; exact McNemar {_p(pr['p_mcnemar'])}).")
+    a = da.claims_by_point(frames, det_table, "opencv+cra_authors")
+    a["distance_cm"] = [cm["opencv+cra_authors"][p] for p in a["point"]]
+    ran, ok_q, false_q = int(a["n_cra_frames"].sum()), int(a["n_cra_correct"].sum()), int(a["n_cra_false"].sum())
+    located = int(a["n_cra_false_located"].sum())
+    L.append(f"- **The authors' CRA.** It returned a quad on {ran} of the {int(a['n_frames'].sum())} frames (it runs "
+             f"only where their OpenCV decoded nothing): {ok_q} correct, {false_q} false -- {located} of these on "
+             f"frames where the marker was *found* (within {scoring.FOUND_REL_TOL * 100:g} % of its side) but no "
+             "corner set was within the strict tolerance (the marker, with the closed binary's unrefined contour "
+             f"vertices as corners), {false_q - located} elsewhere. Frames only its quad got right (its real gain "
+             f"over their OpenCV alone): {int(a['n_success_cra_only'].sum())} of {int(a['n_visible'].sum())} visible "
+             "frames. Its false quads per distance: " + (", ".join(
+                 f"{r.distance_cm} cm: {r.n_cra_false}" for r in a.itertuples() if r.n_cra_false) or "none") + ".")
+    f = None
+    if "opencv+cra" in dets:
+        f = da.claims_by_point(frames, det_table, "opencv+cra")
+        f["distance_cm"] = [cm["opencv+cra"][p] for p in f["point"]]
+        L.append(f"- **Ours (OpenCV + CRA).** Our CRA's quads: {int(f['n_cra_correct'].sum())} correct, "
+                 f"{int(f['n_cra_false'].sum())} false ({int(f['n_cra_false_located'].sum())} of them the marker "
+                 "located imprecisely); frames only a CRA quad got right: "
+                 f"{int(f['n_success_cra_only'].sum())}"
+                 + (" (" + ", ".join(f"{r.distance_cm} cm: {r.n_success_cra_only}"
+                                     for r in f.itertuples() if r.n_success_cra_only) + ")"
+                    if f["n_success_cra_only"].sum() else "") + ".")
+    # the floor marker's contour in each CRA's binarization
+    census = {}
+    for d, what in (("opencv+cra_authors", "their whole-frame binarization"), ("opencv+cra", "our per-view binarization")):
+        if d not in dets:
+            continue
+        cen = da.cra_census(frames.assign(distance_cm=(frames["rig.distance_m"] * 100).round().astype(int)), d,
+                            "distance_cm")
+        if cen.empty or not cen["n"].sum():
+            continue
+        census[d] = cen
+        n, n4, npass = int(cen["n"].sum()), int(cen["n_four"].sum()), int(cen["n_pass"].sum())
+        L.append(f"- **The floor marker's contour in {what}** ({METHOD_ROWS[d]}; approxPolyDP at eps = 1 % of the "
+                 f"contour's perimeter, the outer marker wholly in view, {n} frames): " + "; ".join(
+                     f"{r.distance_cm} cm: {r.vertices_median:g} vertices (range {r.vertices_min}-{r.vertices_max}), "
+                     f"{r.n_four}/{r.n} with 4, {r.n_pass} pass" if r.n_outlined else
+                     f"{r.distance_cm} cm: no contour outlines it ({r.n})" for r in cen.itertuples())
+                 + f". In all: 4 vertices in {wilson_text(n4, n)}, every filter passed in {npass}.")
+    # where the gain comes from, from the numbers above
+    cen = census.get("opencv+cra_authors")
+    ocv_claims = int(a["n_claimed"].sum()) - ran
+    claims = int(a["n_claimed"].sum())
+    pa, pb = PAPER_TABLE1["OpenCV + CRA"], PAPER_TABLE1["OpenCV"]
+    paper_rel = sum(pa) / sum(pb) - 1.0
+    parts = []
+    if f is not None and f["n_success_cra_only"].sum():
+        top = f.sort_values("n_success_cra_only", ascending=False).iloc[0]
+        parts.append(f"ours comes from {int(f['n_success_cra_only'].sum())} frames only our CRA gets right, "
+                     f"{int(top.n_success_cra_only)} of them at {int(top.distance_cm)} cm, the nearest forward-view "
+                     "distance, where OpenCV decodes the marker in "
+                     + wilson_text(int(by_success(frames, 'opencv', int(top.point))[0]),
+                                   int(by_success(frames, 'opencv', int(top.point))[1]))
+                     + " of the frames")
+    if ran:
+        parts.append(f"the authors' CRA adds {int(a['n_success_cra_only'].sum())} correct frames, but counted the way "
+                     f"a frame rate of \"successful recognition\" counts (any returned quad), it raises their "
+                     f"recognised frames from {ocv_claims} to {claims} ({(claims / ocv_claims - 1) * 100:+.0f} %"
+                     if ocv_claims else f"the authors' CRA adds {int(a['n_success_cra_only'].sum())} correct frames "
+                     f"but {ran} claimed ones (")
+        parts[-1] += (f"; the paper's OpenCV + CRA row is {paper_rel * 100:+.0f} % over its OpenCV row), with "
+                      f"{located} of the added quads the marker at imprecise corners and {false_q - located} other "
+                      "shapes")
+    if cen is not None and len(cen):
+        near = cen[cen["vertices_median"] == 4]
+        far = cen[cen["vertices_median"] > 4]
+        if len(far):
+            parts.append(f"the floor marker's contour passes every CRA filter in {int(near['n_pass'].sum())} of "
+                         f"{int(near['n'].sum())} frames at {int(near['distance_cm'].min()) if len(near) else 0}-"
+                         f"{int(near['distance_cm'].max()) if len(near) else 0} cm but in {int(far['n_pass'].sum())} of "
+                         f"{int(far['n'].sum())} from {int(far['distance_cm'].min())} cm on (median "
+                         f"{far['vertices_median'].min():g}-{far['vertices_median'].max():g} vertices at eps = 1 %), "
+                         "so from there on a CRA rarely sees the floor marker at all, where the paper's CRA row "
+                         "stays "
+                         + ", ".join(f"{pa[PAPER_DISTANCES_CM.index(d)] - pb[PAPER_DISTANCES_CM.index(d)]:+.1f} fps"
+                                     for d in far["distance_cm"] if d in PAPER_DISTANCES_CM)
+                         + " ahead of its OpenCV row")
+    if parts:
+        L.append("- **Where the CRA gain comes from.** " + "; ".join(p[0].upper() + p[1:] if i == 0 else p
+                                                                   for i, p in enumerate(parts)) + ".")
+    L.append("")
+    return L
+
+
+def by_success(frames, detector, point) -> tuple[int, int]:
+    """(visible frames with a correct detection, visible frames) of one detector at one point."""
+    g = frames[(frames["detector"] == detector) & (frames["point"] == point)]
+    per = g.groupby("frame").agg(v=("in_view", "any"), s=("detected", "any"))
+    per = per[per["v"]]
+    return int(per["s"].sum()), len(per)
 
 
 def _p(p) -> str:
