@@ -1,6 +1,6 @@
 """mirrorbench: optics-accurate synthetic benchmark for mirrored field-of-view vision landing.
 
-Conventions (see DESIGN.md): SI units inside the code; transforms are named by frames,
+Conventions (see docs/conventions.md): SI units inside the code; transforms are named by frames,
 ``T_a_b`` maps coordinates of frame ``b`` into frame ``a`` (``p_a = T_a_b @ p_b``).
 Camera frame: OpenCV (x right, y down, z forward). Body frame: FRD (x forward, y right,
 z down), origin at the IMU. World frame: x forward (toward the marker at yaw 0), y left,

@@ -7,6 +7,10 @@ from __future__ import annotations
 
 import numpy as np
 
+#: Body FRD axes (x forward, y right, z down) in the world (x forward, y left, z up) at zero
+#: attitude: y and z flip. ``R_world_body`` of a level drone heading along world +x.
+R_WORLD_BODY_LEVEL = np.diag([1.0, -1.0, -1.0])
+
 
 def make_T(R: np.ndarray, t) -> np.ndarray:
     """4x4 transform from a 3x3 rotation (or reflection) ``R`` and translation ``t`` (3,)."""

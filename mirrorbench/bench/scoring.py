@@ -28,7 +28,7 @@ import numpy as np
 
 from mirrorbench.transforms import inv_T, rotation_angle
 
-#: Corner tolerance: max(2 px, 5 % of the marker side in pixels) (issue 4).
+#: Corner tolerance: max(2 px, 5 % of the marker side in pixels).
 MIN_TOL_PX = 2.0
 REL_TOL = 0.05
 #: Methods whose corner order is known only up to a cyclic rotation.

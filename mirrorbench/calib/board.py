@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from mirrorbench.colour import srgb_oetf
 from mirrorbench.errors import InputError
 from mirrorbench.optics.camera import CameraModel
 from mirrorbench.transforms import make_T
@@ -71,7 +72,7 @@ def to_gray_u8(image: np.ndarray) -> np.ndarray:
     img = np.asarray(image)
     if img.dtype != np.uint8:
         x = np.clip(img.astype(np.float64), 0.0, 1.0)
-        x = np.where(x <= 0.0031308, 12.92 * x, 1.055 * x ** (1 / 2.4) - 0.055)
+        x = srgb_oetf(x)
         img = np.round(x * 255).astype(np.uint8)
         if img.ndim == 3:
             img = cv2.cvtColor(img[..., :3], cv2.COLOR_RGB2GRAY)

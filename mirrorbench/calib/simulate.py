@@ -120,7 +120,7 @@ class MirrorSessionConfig:
 
 
 def _aim_mirror_view(scene, camera, T_body_cam, geom_nominal, height_m, yaw_deg, pitch_deg, v_frac, target_w):
-    from mirrorbench.config.scene import R_WORLD_BODY_LEVEL
+    from mirrorbench.transforms import R_WORLD_BODY_LEVEL
     from mirrorbench.transforms import rot_y, rot_z
 
     R_wb = rot_z(math.radians(yaw_deg)) @ R_WORLD_BODY_LEVEL @ rot_y(math.radians(pitch_deg))

@@ -19,10 +19,7 @@ from mirrorbench.markers import NestedMarker
 from mirrorbench.optics.camera import CameraModel
 from mirrorbench.optics.mirror import CameraMount, MirrorModel
 from mirrorbench.sensor.config import SensorConfig, VideoConfig
-from mirrorbench.transforms import make_T, rot_x, rot_y, rot_z
-
-#: Body FRD axes in the world (x fwd, y left, z up) at zero attitude: y and z flip.
-R_WORLD_BODY_LEVEL = np.diag([1.0, -1.0, -1.0])
+from mirrorbench.transforms import R_WORLD_BODY_LEVEL, make_T, rot_x, rot_y, rot_z  # noqa: F401
 
 
 @dataclass(frozen=True)

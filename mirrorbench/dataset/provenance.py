@@ -11,7 +11,8 @@ import hashlib
 from pathlib import Path
 
 #: Source that determines a dataset's images and ground truth (relative to the package root).
-DATASET_CODE = ("render", "dataset", "optics", "markers", "config", "sensor", "transforms.py")
+DATASET_CODE = ("render", "dataset", "optics", "markers", "config", "sensor", "transforms.py",
+                "colour.py")
 
 
 def dataset_code_hash() -> str:

@@ -47,6 +47,7 @@ from pathlib import Path
 import numpy as np
 
 from mirrorbench import __version__
+from mirrorbench.colour import srgb_oetf
 from mirrorbench.dataset.groundtruth import ARRAY_SHAPES, COLUMNS, frame_ground_truth
 from mirrorbench.errors import ConfigError, MirrorbenchError
 from mirrorbench.transforms import rot_x, rot_y, rot_z
@@ -98,7 +99,7 @@ def srgb8_exact(rgb: np.ndarray) -> np.ndarray:
     """Linear RGB (float, 1 = white) -> 8-bit sRGB (IEC 61966-2-1 transfer curve), rounded;
     evaluated per pixel in float32 (the reference for :func:`linear_to_srgb8`)."""
     x = np.clip(np.nan_to_num(np.asarray(rgb, dtype=np.float32), nan=0.0), 0.0, 1.0)
-    s = np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1.0 / 2.4) - 0.055)
+    s = srgb_oetf(x)
     return np.clip(np.rint(s * 255.0), 0, 255).astype(np.uint8)
 
 

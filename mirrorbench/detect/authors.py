@@ -1,6 +1,6 @@
 """The authors' detection loop as their public code runs it: "OpenCV + CRA (authors)".
 
-Per frame (DESIGN.md, "facts from the authors' public code"; each constant a named parameter):
+Per frame (docs/facts.md, "Facts from the authors' public code"; each constant a named parameter):
 
 1. ArUco gray: ``COLOR_BGR2GRAY`` of the frame as given. On the RGB frame djitellopy delivers
    this swaps the red and blue weights (0.114 R + 0.587 G + 0.299 B); a gray frame passes as is;

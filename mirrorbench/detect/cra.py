@@ -1,7 +1,7 @@
 """The paper's contour recognition algorithm (CRA, Section 3.1): outer-marker quads without IDs.
 
 The five steps, each threshold a named parameter of :class:`CRAParams` with the authors' value
-as default (DESIGN.md, "facts from the authors' code"):
+as default (docs/facts.md, "Facts from the authors' public code"):
 
 1. gray -> Otsu threshold, inverted (the black marker becomes foreground);
 2. morphological close with a ``close_kernel_px`` square kernel (fills the white data cells of
@@ -140,7 +140,7 @@ class CRAParams:
 
     @classmethod
     def authors(cls, **overrides) -> "CRAParams":
-        """The authors' CRA code path as their code runs it (DESIGN.md): whole unflipped frame,
+        """The authors' CRA code path as their code runs it (docs/facts.md): whole unflipped frame,
         their colour conversion, raw-contour tests, their opposite-edge rule with the absolute
         30 px threshold, the last passing contour, the view from its first vertex, their corner
         sort, no refinement and no extra rejection. ``overrides`` replace single fields."""

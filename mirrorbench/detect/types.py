@@ -14,8 +14,8 @@ import cv2
 import numpy as np
 
 from mirrorbench.errors import InputError
+from mirrorbench.optics.coverage import VIEWS  # noqa: F401  (one definition, in the optics stage)
 
-VIEWS = ("forward", "mirror")
 MARKERS = ("outer", "inner", "unknown")
 METHODS = ("opencv", "cra")
 

@@ -41,11 +41,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from mirrorbench.config.schema import spec
-from mirrorbench.transforms import make_T, rot_x, rot_y, rot_z
+from mirrorbench.transforms import R_WORLD_BODY_LEVEL, make_T, rot_x, rot_y, rot_z  # noqa: F401
 
 G = 9.80665
-#: Body FRD axes in the world at zero attitude (as config.scene.R_WORLD_BODY_LEVEL).
-R_WORLD_BODY_LEVEL = np.diag([1.0, -1.0, -1.0])
 
 MODES = ("landed", "taking_off", "flying", "moving", "landing", "emergency")
 #: Reply texts. ``ok`` is the SDK's; the error texts of a real Tello are not documented

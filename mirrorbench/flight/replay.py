@@ -26,7 +26,7 @@ from mirrorbench.errors import InputError
 
 
 def _pose_from_row(row) -> np.ndarray:
-    from mirrorbench.flight.dynamics import R_WORLD_BODY_LEVEL
+    from mirrorbench.transforms import R_WORLD_BODY_LEVEL
     from mirrorbench.transforms import make_T, rot_x, rot_y, rot_z
 
     R = (rot_z(math.radians(row["true_yaw_deg"])) @ R_WORLD_BODY_LEVEL @ rot_y(math.radians(row["true_pitch_deg"]))

@@ -15,14 +15,14 @@ import numpy as np
 
 from mirrorbench.errors import ConfigError, InputError
 
-#: Tello stream intrinsics and distortion from the authors' public calibration (DESIGN.md).
+#: Tello stream intrinsics and distortion from the authors' public calibration (docs/facts.md).
 TELLO_WIDTH, TELLO_HEIGHT = 960, 720
 TELLO_FX, TELLO_FY = 917.81827939, 917.18708274
 TELLO_CX, TELLO_CY = 476.59532407, 355.80783597
 TELLO_DIST = (3.27275201e-03, -3.06212395e-01, -5.33889749e-05, -1.44196789e-03, 1.26527880e00)
 
 #: The Tello's lens and sensor, derived from the calibration and the facts of real Tello photos
-#: (DESIGN.md, "Facts from real Tello photos"; EXIF of 2592x1936 photos, model RZ001):
+#: (docs/facts.md, "Facts from real Tello photos"; EXIF of 2592x1936 photos, model RZ001):
 #:
 #: - focal length: 1.98 mm (EXIF) -- a fact;
 #: - native pixel pitch: 1.98 mm / 1860 px (fx of a checkerboard calibration at 2592x1936)

@@ -21,10 +21,8 @@ import numpy as np
 
 from mirrorbench.optics.camera import CameraModel
 from mirrorbench.optics.mirror import MirrorGeometry, MirrorModel, points_in_views
+from mirrorbench.transforms import R_WORLD_BODY_LEVEL as _R_WORLD_BODY_LEVEL
 from mirrorbench.transforms import apply_T, inv_T, make_T, rot_x, rot_y
-
-#: Body FRD axes in the world (x forward, y left, z up) at zero attitude (as config.scene).
-_R_WORLD_BODY_LEVEL = np.diag([1.0, -1.0, -1.0])
 VIEWS = ("forward", "mirror")
 
 

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from mirrorbench.colour import srgb_eotf
 from mirrorbench.errors import InputError
 
 KINDS = ("carpet", "concrete", "grass")
@@ -79,7 +80,7 @@ def procedural_texture(kind: str, size_px: int = TILE_PX, seed: int = 0) -> np.n
 def srgb_to_linear(x: np.ndarray) -> np.ndarray:
     """sRGB-encoded values in [0, 1] -> linear (IEC 61966-2-1)."""
     x = np.asarray(x, dtype=np.float64)
-    return np.where(x <= 0.04045, x / 12.92, ((x + 0.055) / 1.055) ** 2.4)
+    return srgb_eotf(x)
 
 
 def image_to_linear_rgb(image: np.ndarray) -> np.ndarray:

@@ -1,4 +1,4 @@
-"""Sensor/ISP, video link and motion effects applied around the renderer (issue 5, items 1-3).
+"""Sensor/ISP, video link and motion effects applied around the renderer.
 
 Flat public API::
 

@@ -35,6 +35,7 @@ import math
 
 import numpy as np
 
+from mirrorbench import colour as _colour
 from mirrorbench.errors import InputError
 from mirrorbench.sensor.config import SensorConfig
 
@@ -48,13 +49,13 @@ LUMA_WEIGHTS = np.array([0.2126, 0.7152, 0.0722])
 def srgb_oetf(x: np.ndarray) -> np.ndarray:
     """sRGB transfer function (IEC 61966-2-1) of linear values in [0, 1] -> encoded [0, 1]."""
     x = np.clip(np.asarray(x, dtype=np.float32), 0.0, 1.0)
-    return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1.0 / 2.4) - 0.055).astype(np.float32)
+    return _colour.srgb_oetf(x).astype(np.float32)
 
 
 def srgb_eotf(v: np.ndarray) -> np.ndarray:
     """Inverse of :func:`srgb_oetf`: encoded [0, 1] -> linear [0, 1]."""
     v = np.clip(np.asarray(v, dtype=np.float32), 0.0, 1.0)
-    return np.where(v <= 0.04045, v / 12.92, np.power((v + 0.055) / 1.055, 2.4)).astype(np.float32)
+    return _colour.srgb_eotf(v).astype(np.float32)
 
 
 def _to_uint8(v: np.ndarray) -> np.ndarray:
