@@ -13,7 +13,7 @@ from mirrorbench.errors import MirrorbenchError
 COMMAND_MODULES = (
     "mirrorbench.dataset.commands",   # render
     "mirrorbench.render.commands",    # doctor
-    "mirrorbench.detect.commands",    # detect
+    "mirrorbench.pose.commands",      # detect (detection + pose: it lives at the pose stage)
     "mirrorbench.bench.commands",     # run, report
     "mirrorbench.calib.commands",     # calibrate
     "mirrorbench.flight.commands",    # fly, landing

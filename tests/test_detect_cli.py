@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from mirrorbench.cli import main
-from mirrorbench.detect.commands import load_detections
+from mirrorbench.pose.commands import load_detections
 from mirrorbench.detect.synthetic import background, paste_marker
 from mirrorbench.markers.nested import NestedMarker
 from mirrorbench.optics import CameraModel, CameraMount, MirrorModel

@@ -50,7 +50,7 @@ def test_detect_cli_on_a_rendered_dataset_matches_its_ground_truth(tmp_path):
     from mirrorbench.cli import main
     from mirrorbench.dataset.reader import load_dataset
     from mirrorbench.dataset.writer import render_dataset
-    from mirrorbench.detect.commands import load_detections
+    from mirrorbench.pose.commands import load_detections
     from mirrorbench.transforms import rotation_angle
 
     scene = load_scene("scenes/table1_indoor.toml",

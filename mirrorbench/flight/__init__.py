@@ -15,3 +15,33 @@ Modules (stage order: flight imports every earlier stage, nothing imports flight
 - :mod:`.simflight` -- one simulated landing end to end; :mod:`.montecarlo` / :mod:`.report` --
   ``mirrorbench landing``; :mod:`.commands` -- the CLI.
 """
+
+from __future__ import annotations
+
+import importlib
+
+#: The public API: {name: module that defines it}. Imported on first use (PEP 562), so
+#: ``import mirrorbench.flight`` stays cheap and no import cycle can form through this file.
+_API = {'FlightParams': 'mirrorbench.flight.params',
+ 'FlightResult': 'mirrorbench.flight.strategy',
+ 'LandingStrategy': 'mirrorbench.flight.strategy',
+ 'SimTello': 'mirrorbench.flight.sim',
+ 'TelloClient': 'mirrorbench.flight.tello_client',
+ 'TelloDynamics': 'mirrorbench.flight.dynamics',
+ 'TelloDynamicsParams': 'mirrorbench.flight.dynamics',
+ 'TelloEmulator': 'mirrorbench.flight.emulator',
+ 'fly_simulation': 'mirrorbench.flight.simflight',
+ 'make_controller': 'mirrorbench.flight.controllers',
+ 'run_landing_experiment': 'mirrorbench.flight.montecarlo'}
+
+__all__ = sorted(_API)
+
+
+def __getattr__(name):
+    if name in _API:
+        return getattr(importlib.import_module(_API[name]), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(list(globals()) + __all__)

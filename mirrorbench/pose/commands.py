@@ -192,7 +192,7 @@ def write_results(rows: list[dict], path) -> Path:
         ("T_cam_marker", pa.list_(pa.float64())), ("reproj_error_px", pa.float64()),
         ("pose_method", pa.string()), ("ambiguous", pa.bool_()),
     ], metadata={"array_shapes": json.dumps({k: list(v) for k, v in ARRAY_SHAPES.items()}),
-                 "note": "array columns are flattened row-major; mirrorbench.detect.commands.load_detections "
+                 "note": "array columns are flattened row-major; mirrorbench.pose.commands.load_detections "
                          "reshapes them"})
     table = pa.Table.from_pylist([{c: r.get(c) for c in COLUMNS} for r in rows], schema=schema)
     tmp = path.with_name(f".tmp-{os.getpid()}-{path.name}")

@@ -1,0 +1,26 @@
+"""The flat public API of the subpackages that have one: every listed name resolves (lazily) to
+the object its defining module holds, is documented, and unknown names still raise."""
+
+import importlib
+
+import pytest
+
+LAZY = ("mirrorbench.bench", "mirrorbench.calib", "mirrorbench.flight")
+
+
+@pytest.mark.parametrize("pkg", LAZY)
+def test_public_names_resolve_to_their_definitions(pkg):
+    mod = importlib.import_module(pkg)
+    assert mod.__all__, pkg
+    for name in mod.__all__:
+        obj = getattr(mod, name)
+        home = importlib.import_module(mod._API[name])
+        assert obj is getattr(home, name)
+        assert obj.__module__ == home.__name__, f"{pkg}.{name} is re-exported, not defined, in {home.__name__}"
+        assert (obj.__doc__ or "").strip(), f"{pkg}.{name} has no docstring"
+        assert name in dir(mod)
+    with pytest.raises(AttributeError, match="no_such_name"):
+        getattr(mod, "no_such_name")
+    # submodules still import through the lazy package
+    sub = importlib.import_module(next(iter(mod._API.values())))
+    assert sub.__name__.startswith(pkg + ".")
