@@ -35,9 +35,6 @@ search_height_m = [1.5]
 
 @pytest.fixture(scope="module")
 def run_dir(tmp_path_factory):
-    pytest.importorskip("mirrorbench.render.renderer")
-    pytest.importorskip("mirrorbench.dataset.writer")
-    pytest.importorskip("mirrorbench.detect")
     d = tmp_path_factory.mktemp("bench")
     (d / "tiny.toml").write_text(TINY)
     rc = main(["run", str(d / "tiny.toml"), "--out", str(d / "out"), "--cache", str(d / "cache"), "--no-progress"])
@@ -98,13 +95,12 @@ def test_table1_numbers_agree_with_a_recount_of_the_frame_table(run_dir):
 
 @pytest.mark.render
 def test_gt_corner_poses_are_exact_and_real_detections_close(run_dir):
-    if not hasattr(pytest.importorskip("mirrorbench.pose"), "solve_detection_pose"):
-        pytest.skip("pose stage (solve_detection_pose) not built yet")
     poses = pd.read_parquet(run_dir / "out" / "poses.parquet")
     gt = poses[poses.detector == "gt"]
     assert set(gt.view) == {"forward", "mirror"}
-    # exact corners through the (exact) mirror model: the pose is the ground truth
-    assert gt.err_t_cm.max() < 0.5 and gt.err_rot_deg.max() < 0.5
+    # exact corners through the (exact) mirror model: the pose is the ground truth up to floating
+    # point (measured: <= 4.3e-11 cm and 1.6e-11 deg over both views and both solvers)
+    assert gt.err_t_cm.max() < 1e-8 and gt.err_rot_deg.max() < 1e-8
 
 
 @pytest.mark.render

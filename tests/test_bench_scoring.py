@@ -93,12 +93,15 @@ def test_score_frame_each_gt_matched_once_and_wrong_id_recorded():
 
 
 def test_wilson_ci_matches_closed_form_and_edges():
-    # Independent closed form: (p + z^2/2n +- z sqrt(p(1-p)/n + z^2/4n^2)) / (1 + z^2/n)
-    k, n, z = 7, 10, 1.959963984540054
-    p = k / n
-    c = (p + z * z / (2 * n)) / (1 + z * z / n)
-    h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
-    assert scoring.wilson_ci(k, n) == pytest.approx((c - h, c + h))
+    # Independent of any closed form: Wilson's interval is the set of p whose score test
+    # |k - n p| / sqrt(n p (1 - p)) <= z does not reject; find its two ends by root finding.
+    from scipy.optimize import brentq
+
+    z = 1.959963984540054
+    for k, n in ((7, 10), (1, 30), (45, 50), (3, 4)):
+        score = lambda p: abs(k - n * p) / math.sqrt(n * p * (1 - p)) - z  # noqa: E731
+        ends = (brentq(score, 1e-12, k / n), brentq(score, k / n, 1 - 1e-12))
+        assert scoring.wilson_ci(k, n) == pytest.approx(ends, abs=1e-9)
     assert scoring.wilson_ci(7, 10) == pytest.approx((0.3968, 0.8922), abs=1e-4)   # textbook value
     lo, hi = scoring.wilson_ci(0, 5)
     assert lo == 0.0 and 0 < hi < 0.5

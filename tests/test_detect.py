@@ -101,10 +101,13 @@ def test_unflipped_mirror_view_does_not_decode_but_fused_does(rig, bg):
     cam, geom = rig
     # 35's mirror image is not a (rotated) dictionary word: the id is non-symmetric
     d = aruco_dictionary()
-    bits = d.getMarkerBits(35) if hasattr(d, "getMarkerBits") else None
-    if bits is not None:
-        ok, _, _ = d.identify(np.ascontiguousarray(bits[::-1]).astype(np.uint8), 0.0)
-        assert not ok
+    # the bits of 35 from the dictionary's byte list, checked against the rendered marker's cells
+    bits = cv2.aruco.Dictionary.getBitsFromByteList(d.bytesList[35:36], d.markerSize)
+    cells = cv2.aruco.generateImageMarker(d, 35, 7 * 20)[10::20, 10::20][1:-1, 1:-1]
+    assert np.array_equal(bits, (cells > 127).astype(np.uint8))
+    assert d.identify(np.ascontiguousarray(bits), 0.0)[0]
+    ok, _, _ = d.identify(np.ascontiguousarray(bits[::-1]), 0.0)
+    assert not ok
     img = paste_marker(bg, MIR)
     plain = cv2.aruco.ArucoDetector(d, cv2.aruco.DetectorParameters())
     _, ids, _ = plain.detectMarkers(img)

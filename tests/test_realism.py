@@ -110,8 +110,6 @@ sensor.enabled = false
 
 @pytest.fixture(scope="module")
 def run_dir(tmp_path_factory):
-    pytest.importorskip("mirrorbench.render.renderer")
-    pytest.importorskip("mirrorbench.detect")
     from mirrorbench.cli import main
 
     d = tmp_path_factory.mktemp("realism")
@@ -147,7 +145,7 @@ def test_runner_renders_through_the_sensor_and_h264_link(run_dir):
     gain = (a * b).sum() / (b * b).sum()
     resid = a - gain * b
     assert resid.std() > 2.0
-    # the H.264 link smooths: its frames are not the raw noisy sensor output (deterministic re-run below)
+    # the H.264 variant wrote every frame and its ground truth
     from mirrorbench.dataset.reader import load_dataset
 
     man, gt = load_dataset(link)

@@ -67,23 +67,26 @@ def test_each_effect_alone_changes_the_frame(effect):
 @pytest.mark.parametrize("level,gain,quantize", [(0.02, 1.0, True), (0.3, 1.0, True), (0.6, 1.0, False),
                                                  (0.05, 8.0, True)])
 def test_flat_patch_follows_the_poisson_gaussian_model(level, gain, quantize):
+    """Photon transfer, as a sensor is characterised on the bench: from the DN statistics alone
+    (no radiometric constant of the code), var(DN) - read - quantisation = g (mean(DN) - black)
+    with g = DN per electron from the ADC spec, and the signal is linear in the exposure."""
     cfg = SensorConfig(enabled=True, exposure="fixed", exposure_time_s=0.004, analog_gain=gain, quantize=quantize)
-    pipe = SensorPipeline(cfg, seed=7)
-    # Independent restatement of the model from the config numbers (native -> output pixel).
     b = cfg.pixels_per_stream_pixel
     fw, read = cfg.full_well_e * b, cfg.read_noise_e * math.sqrt(b)
-    k_rad = (math.pi * cfg.lens_transmission / (4 * cfg.f_number**2) * cfg.pixel_pitch_m**2 * b
-             * cfg.quantum_efficiency * cfg.wavelength_m / (6.62607015e-34 * 299792458.0))
-    mean_e = level * k_rad * cfg.exposure_time_s
-    assert mean_e * gain < fw  # not saturated
-    g = gain * (2**cfg.adc_bits - 1 - cfg.black_level_dn) / fw
-    dn = pipe.expose(np.full((256, 256, 3), level, np.float32), 0)
+    g = gain * (2**cfg.adc_bits - 1 - cfg.black_level_dn) / fw     # DN per electron (ADC spec)
+    q = 1 / 12 if quantize else 0.0
+    dn = SensorPipeline(cfg, seed=7).expose(np.full((256, 256, 3), level, np.float32), 0).astype(np.float64)
+    half = SensorPipeline(cfg, seed=8).expose(np.full((256, 256, 3), level / 2, np.float32), 0).astype(np.float64)
     n = dn.size
-    var_model = g**2 * (mean_e + read**2) + (1 / 12 if quantize else 0.0)
-    mean_model = g * mean_e + cfg.black_level_dn
-    assert dn.mean() == pytest.approx(mean_model, abs=5 * math.sqrt(var_model / n) + 1e-9)
-    # Sample variance: relative standard error sqrt(2 / n) = 0.3 %; allow 5 sigma.
-    assert dn.var() == pytest.approx(var_model, rel=5 * math.sqrt(2 / n))
+    signal = dn.mean() - cfg.black_level_dn
+    assert signal > 20 * math.sqrt(dn.var() / n)                    # a real signal, not saturated
+    assert dn.max() < 2**cfg.adc_bits - 1
+    shot_var = dn.var() - g**2 * read**2 - q
+    # var of the sample variance: 2 var^2 / n (Gaussian); allow 5 sigma
+    assert shot_var == pytest.approx(g * signal, abs=5 * math.sqrt(2 / n) * dn.var())
+    # linear: half the radiance, half the signal (to 5 standard errors of the two means)
+    se = math.sqrt(dn.var() / n + half.var() / n)
+    assert half.mean() - cfg.black_level_dn == pytest.approx(signal / 2, abs=5 * se)
 
 
 def test_full_well_clips_and_kills_the_noise():
@@ -166,6 +169,7 @@ def test_bad_image_is_a_clear_error():
 
 
 def test_the_writer_uses_the_same_clean_encoding():
-    writer = pytest.importorskip("mirrorbench.dataset.writer")
+    from mirrorbench.dataset import writer
+
     img = _scene_image(64, 80, seed=9) * np.float32(1.1)
     assert np.array_equal(writer.linear_to_srgb8(img), encode_srgb8(img))

@@ -70,7 +70,9 @@ def test_psnr_at_the_default_bitrate_full_resolution():
     values = [psnr(f, o) for f, o in zip(frames, out)]
     print(f"\nH.264 {cfg.bitrate_bps / 1e6:.1f} Mbit/s GOP {cfg.gop_frames} 960x720: "
           f"PSNR mean {np.mean(values):.2f} dB, min {np.min(values):.2f} dB")
-    assert 28.0 < np.mean(values) < 60.0
+    # measured with PyAV/libx264: 39.15-39.16 dB mean, >= 37.98 dB min over seeds 0-2; a 1.5 dB
+    # band around that measurement catches a changed bitrate, GOP or pixel format
+    assert 37.6 < np.mean(values) < 40.7 and np.min(values) > 36.5
 
 
 def test_jpeg_option():
