@@ -34,8 +34,11 @@ RENDER = ["render", str(SCENE), "--frames", "6", "--spp", "4", "--seed", "9", "-
 
 def cli(*args, check=True, cwd=ROOT, **kw):
     env = dict(os.environ, PYTHONPATH=str(ROOT))  # `-m mirrorbench.cli` from any folder
-    return subprocess.run([PY, "-m", "mirrorbench.cli", *args], cwd=cwd, capture_output=True, text=True,
-                          check=check, timeout=240, env=env, **kw)
+    out = subprocess.run([PY, "-m", "mirrorbench.cli", *args], cwd=cwd, capture_output=True, text=True,
+                         timeout=240, env=env, **kw)
+    if check and out.returncode:
+        raise AssertionError(f"mirrorbench {' '.join(args)} -> exit {out.returncode}\n{out.stderr[-3000:]}")
+    return out
 
 
 def files(d):
