@@ -47,9 +47,8 @@ from mirrorbench.errors import InputError
 from mirrorbench.pose.solvers import PoseResult, check_correspondences, reprojection_rms_px, solve_pose
 from mirrorbench.transforms import apply_T, inv_T, make_T, rot_y
 
-#: The mirror image of the marker frame is left-handed; the pose solvers need a right-handed one,
-#: so the virtual marker is solved with its y axis reversed: object points X_v = T_VMARKER_FLIP X.
-T_VMARKER_FLIP = np.diag([1.0, -1.0, 1.0, 1.0])
+#: The virtual marker's frame flip: object points X' = G X (marker y reversed).
+G_MARKER = np.diag([1.0, -1.0, 1.0, 1.0])
 
 #: Eq. 1: MV = MC rotated 180 deg about Y_MC.
 R0 = rot_y(np.pi).round(15)
@@ -103,7 +102,7 @@ def paper_mirror_frames(mirror_geometry) -> PaperMirrorFrames:
 
 def virtual_to_real_householder(T_cam_vmarker: np.ndarray, mirror_geometry) -> np.ndarray:
     """Real ``T_cam_marker`` from the virtual marker's pose (solved with ``G X``): D T G."""
-    return mirror_geometry.D @ np.asarray(T_cam_vmarker, dtype=float) @ T_VMARKER_FLIP
+    return mirror_geometry.D @ np.asarray(T_cam_vmarker, dtype=float) @ G_MARKER
 
 
 def virtual_to_real_paper(T_cam_vmarker: np.ndarray, mirror_geometry,
@@ -111,7 +110,7 @@ def virtual_to_real_paper(T_cam_vmarker: np.ndarray, mirror_geometry,
     """Real ``T_cam_marker`` the paper's way (Eqs. 8-10, flips made explicit): H T_U_V G."""
     f = frames or paper_mirror_frames(mirror_geometry)
     T_vcam_vmarker = inv_T(f.T_cam_vcam) @ np.asarray(T_cam_vmarker, dtype=float)  # Eq. 8
-    return f.H_cam @ T_vcam_vmarker @ T_VMARKER_FLIP                                      # Eqs. 9-10
+    return f.H_cam @ T_vcam_vmarker @ G_MARKER                                      # Eqs. 9-10
 
 
 def _orthonormalise(T: np.ndarray) -> np.ndarray:
