@@ -14,6 +14,9 @@ import pytest
 from tello_helpers import ROOT
 from tello_netns import DRONE_IP, drone_and_laptop, popen_in, require_netns, stop
 
+#: The emulated drone runs in wall-clock time over UDP (loopback, or namespaces the test makes).
+pytestmark = pytest.mark.realtime
+
 DJT_PY = ROOT / ".venv-djitellopy" / "bin" / "python"
 MB = ROOT / ".venv" / "bin" / "mirrorbench"
 

@@ -15,6 +15,9 @@ from tello_helpers import FAST, LOOPBACK, ROOT, RawSdk, emulator, emulator_log, 
 from mirrorbench.flight import sdk
 from mirrorbench.flight.tello_client import TelloLink
 
+#: The emulated drone runs in wall-clock time over UDP (loopback, or namespaces the test makes).
+pytestmark = pytest.mark.realtime
+
 
 def _link(emu, **kw) -> TelloLink:
     link = TelloLink(LOOPBACK, emu.cfg.cmd_port, emu.cfg.state_port, emu.cfg.video_port,

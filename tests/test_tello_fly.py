@@ -19,6 +19,9 @@ from tello_helpers import FAST, LOOPBACK, ROOT, emulator, emulator_log
 from mirrorbench.errors import ConfigError
 from mirrorbench.flight.tello_fly import fly_tello, gate
 
+#: The emulated drone runs in wall-clock time over UDP (loopback, or namespaces the test makes).
+pytestmark = pytest.mark.realtime
+
 SCENE = ROOT / "scenes" / "table1_indoor.toml"
 #: Where the marker is in the forward view at 1.5 m (as `fly --sim --quick`).
 FORWARD_START = {"rig.distance_m": 2.7, "rig.lateral_m": 0.1}
