@@ -78,26 +78,36 @@ def reference(tmp_path_factory):
     return d
 
 
+def start_scheduler(tmp, procs: list) -> str:
+    """A Dask scheduler on loopback (appended to ``procs``); returns its address."""
+    sched_file = tmp / "scheduler.json"
+    procs.append(subprocess.Popen([DASK, "scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard",
+                                   "--scheduler-file", str(sched_file)], cwd=tmp, start_new_session=True,
+                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+    for _ in range(300):
+        if sched_file.is_file() and sched_file.stat().st_size:
+            break
+        time.sleep(0.1)
+    return json.loads(sched_file.read_text())["address"]
+
+
+def start_worker(address, tmp, procs: list, *extra, env=None) -> None:
+    """A one-thread Dask worker on loopback (appended to ``procs``)."""
+    procs.append(subprocess.Popen([DASK, "worker", address, "--nthreads", "1", "--host", "127.0.0.1",
+                                   "--no-dashboard", *extra], cwd=tmp, env=env, start_new_session=True,
+                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+
+
 @pytest.fixture(scope="module")
 def cluster(tmp_path_factory):
     """A scheduler and two workers on loopback, started outside any mirrorbench command."""
     tmp = tmp_path_factory.mktemp("cluster")
-    sched_file = tmp / "scheduler.json"
-    procs = [subprocess.Popen([DASK, "scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard",
-                               "--scheduler-file", str(sched_file)], cwd=tmp, start_new_session=True,
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
+    procs = []
     try:
-        for _ in range(300):
-            if sched_file.is_file() and sched_file.stat().st_size:
-                break
-            time.sleep(0.1)
-        address = json.loads(sched_file.read_text())["address"]
+        address = start_scheduler(tmp, procs)
         assert address.startswith("tcp://127.0.0.1:")
         for i in range(2):
-            procs.append(subprocess.Popen([DASK, "worker", address, "--nthreads", "1", "--host", "127.0.0.1",
-                                           "--no-dashboard", "--name", f"w{i}", "--memory-limit", "0"],
-                                          cwd=tmp, start_new_session=True, stdout=subprocess.DEVNULL,
-                                          stderr=subprocess.DEVNULL))
+            start_worker(address, tmp, procs, "--name", f"w{i}", "--memory-limit", "0")
         from distributed import Client
 
         with Client(address, timeout=30) as c:
@@ -228,20 +238,10 @@ def test_killed_client_resumes_by_rerunning(reference, tmp_path):
 
 def test_mismatched_worker_is_refused(tmp_path):
     """A worker on another Mitsuba variant (here scalar_rgb) would render other bits: refused."""
-    sched_file = tmp_path / "s.json"
-    procs = [subprocess.Popen([DASK, "scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard",
-                               "--scheduler-file", str(sched_file)], cwd=tmp_path, start_new_session=True,
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
+    procs = []
     try:
-        for _ in range(300):
-            if sched_file.is_file() and sched_file.stat().st_size:
-                break
-            time.sleep(0.1)
-        address = json.loads(sched_file.read_text())["address"]
-        env = dict(os.environ, MIRRORBENCH_VARIANT="scalar_rgb")
-        procs.append(subprocess.Popen([DASK, "worker", address, "--nthreads", "1", "--host", "127.0.0.1",
-                                       "--no-dashboard"], cwd=tmp_path, env=env, start_new_session=True,
-                                      stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        address = start_scheduler(tmp_path, procs)
+        start_worker(address, tmp_path, procs, env=dict(os.environ, MIRRORBENCH_VARIANT="scalar_rgb"))
         out = cli(*RENDER, "--out", str(tmp_path / "ds"), "--scheduler", address, check=False)
         assert out.returncode == 2
         assert "refusing workers" in out.stderr and "variant scalar_rgb (client: llvm_ad_rgb)" in out.stderr

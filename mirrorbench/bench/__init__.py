@@ -4,23 +4,12 @@ scored against the exact ground truth -> reports (Parquet, CSV, plots, README).
 
 from __future__ import annotations
 
-import importlib
+from mirrorbench.lazy_api import lazy_api
 
-#: The public API: {name: module that defines it}. Imported on first use (PEP 562), so
-#: ``import mirrorbench.bench`` stays cheap and no import cycle can form through this file.
+#: The public API: {name: module that defines it}, imported on first use.
 _API = {'Experiment': 'mirrorbench.bench.experiment',
  'load_experiment': 'mirrorbench.bench.experiment',
  'run_experiment': 'mirrorbench.bench.runner',
  'write_report': 'mirrorbench.bench.report'}
 
-__all__ = sorted(_API)
-
-
-def __getattr__(name):
-    if name in _API:
-        return getattr(importlib.import_module(_API[name]), name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
-def __dir__():
-    return sorted(list(globals()) + __all__)
+__all__, __getattr__, __dir__ = lazy_api(__name__, _API)

@@ -4,10 +4,9 @@ mirror-mount plane from a known floor board seen in the top view, with their ren
 
 from __future__ import annotations
 
-import importlib
+from mirrorbench.lazy_api import lazy_api
 
-#: The public API: {name: module that defines it}. Imported on first use (PEP 562), so
-#: ``import mirrorbench.calib`` stays cheap and no import cycle can form through this file.
+#: The public API: {name: module that defines it}, imported on first use.
 _API = {'HandEyeResult': 'mirrorbench.calib.handeye',
  'MirrorPlane': 'mirrorbench.calib.mirror_calib',
  'calibrate_handeye': 'mirrorbench.calib.handeye',
@@ -15,14 +14,4 @@ _API = {'HandEyeResult': 'mirrorbench.calib.handeye',
  'run_handeye_folder': 'mirrorbench.calib.pipeline',
  'run_mirror_folder': 'mirrorbench.calib.pipeline'}
 
-__all__ = sorted(_API)
-
-
-def __getattr__(name):
-    if name in _API:
-        return getattr(importlib.import_module(_API[name]), name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
-def __dir__():
-    return sorted(list(globals()) + __all__)
+__all__, __getattr__, __dir__ = lazy_api(__name__, _API)

@@ -18,10 +18,9 @@ Modules (stage order: flight imports every earlier stage, nothing imports flight
 
 from __future__ import annotations
 
-import importlib
+from mirrorbench.lazy_api import lazy_api
 
-#: The public API: {name: module that defines it}. Imported on first use (PEP 562), so
-#: ``import mirrorbench.flight`` stays cheap and no import cycle can form through this file.
+#: The public API: {name: module that defines it}, imported on first use.
 _API = {'FlightParams': 'mirrorbench.flight.params',
  'FlightResult': 'mirrorbench.flight.strategy',
  'LandingStrategy': 'mirrorbench.flight.strategy',
@@ -34,14 +33,4 @@ _API = {'FlightParams': 'mirrorbench.flight.params',
  'make_controller': 'mirrorbench.flight.controllers',
  'run_landing_experiment': 'mirrorbench.flight.montecarlo'}
 
-__all__ = sorted(_API)
-
-
-def __getattr__(name):
-    if name in _API:
-        return getattr(importlib.import_module(_API[name]), name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
-def __dir__():
-    return sorted(list(globals()) + __all__)
+__all__, __getattr__, __dir__ = lazy_api(__name__, _API)
