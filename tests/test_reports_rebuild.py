@@ -31,7 +31,12 @@ def test_report_rebuilds_byte_for_byte(folder, tmp_path, monkeypatch):
     inputs = ["run.json"] + [p.name for p in folder.glob("*.parquet")]
     if calibration:
         inputs += [p.name for p in folder.glob("*.csv")]
+    if info.get("kind") == "landing":
+        # the landing Monte Carlo's per-flight logs and replay results (not their plots)
+        inputs += [str(p.relative_to(folder)) for p in sorted(folder.glob("flights/*/*"))
+                   if p.name in ("summary.json", "flight.parquet", "replay.json")]
     for name in inputs:
+        (tmp_path / name).parent.mkdir(parents=True, exist_ok=True)
         shutil.copy2(folder / name, tmp_path / name)
     # no renderer may be touched while reporting
     import mirrorbench.render.renderer as renderer

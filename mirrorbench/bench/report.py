@@ -22,13 +22,21 @@ from mirrorbench.errors import InputError
 #: Report kind -> module in mirrorbench.bench.reports (each has ``write(...) -> README text``).
 KINDS = ("detection", "table1", "pose_accuracy", "range", "coverage", "spp_convergence", "realism")
 
+#: Folders of a later stage (``run.json`` "kind" -> ``rebuild(out_dir) -> README path``), registered
+#: by that stage (the landing Monte Carlo: :mod:`mirrorbench.flight.commands`), so that
+#: ``mirrorbench report DIR`` rebuilds every report folder without bench importing that stage.
+REBUILDERS: dict = {}
+
 
 def write_report(out_dir) -> Path:
     """Regenerate every report file in ``out_dir`` from its tables; returns the README path.
     A calibration study's folder (``run.json`` with ``"study": "calibration"``) is rebuilt by
     :func:`mirrorbench.calib.report.write_readme` from its CSVs."""
     out = Path(out_dir)
-    if _study(out) == "calibration":
+    kind = _run_info(out).get("kind")
+    if kind in REBUILDERS:
+        return REBUILDERS[kind](out)
+    if _run_info(out).get("study") == "calibration":
         from mirrorbench.calib.report import write_readme
 
         return write_readme(out)
@@ -44,11 +52,12 @@ def write_report(out_dir) -> Path:
     return out / "README.md"
 
 
-def _study(out: Path) -> str | None:
-    """The ``study`` named in ``out/run.json`` (None for an experiment's results or no run.json)."""
+def _run_info(out: Path) -> dict:
+    """``out/run.json`` as a dict ({} when missing or unreadable: load_results then says why)."""
     import json
 
     try:
-        return json.loads((out / "run.json").read_text()).get("study")
-    except (OSError, ValueError, AttributeError):
-        return None
+        info = json.loads((out / "run.json").read_text())
+    except (OSError, ValueError):
+        return {}
+    return info if isinstance(info, dict) else {}

@@ -19,7 +19,16 @@ TELLO_MODULE = "mirrorbench.flight.tello_fly"
 DEFAULT_SCENE = "scenes/table1_indoor.toml"
 
 
+def _rebuild_landing(out) -> Path:
+    from mirrorbench.flight.montecarlo import rebuild_report
+
+    return rebuild_report(out)
+
+
 def register(subparsers) -> None:
+    from mirrorbench.bench.report import REBUILDERS
+
+    REBUILDERS["landing"] = _rebuild_landing  # `mirrorbench report reports/landing`
     p = subparsers.add_parser(
         "fly", help="fly a landing: in simulation (--sim), on a Tello (--tello), or replay a simulated flight",
         description="Fly one autonomous landing with the paper's strategy. --sim: a simulated Tello with the "

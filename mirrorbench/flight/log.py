@@ -167,6 +167,15 @@ def _phase_spans(df: pd.DataFrame) -> list[tuple[str, float, float]]:
     return spans
 
 
+def flight_title(controller: str, seed: int, summary: dict) -> str:
+    """The title of a flight's plot: controller, seed, outcome, error (cm), duration (s), end reason."""
+    err = summary["landing_error_m"]
+    return (f"{controller}, seed {seed}: " + ("landed" if summary["landed"] else "NOT landed")
+            + (f", error {100 * err:.1f} cm" if err is not None else "")
+            + (f", {summary['duration_s']:.1f} s" if summary["duration_s"] is not None else "")
+            + f" ({summary['end_reason']})")
+
+
 def plot_flight(df: pd.DataFrame, path: Path, title: str = "") -> Path:
     """Figure 12 style: the marker relative to the drone (lateral, forward, height) vs time, the
     estimate as dots and (simulation) the truth as a line, phases shaded; (d) top-down track."""

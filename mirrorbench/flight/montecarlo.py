@@ -318,6 +318,7 @@ def _f(x) -> float:
 def run_landing_experiment(path, out=None, quick: bool = False, progress: bool = True) -> Path:
     """Fly every landing of the experiment (skipping finished ones), write the report; returns README.md."""
     from mirrorbench.bench.runner import RendererPool
+    from mirrorbench.dataset.provenance import dataset_code_hash
 
     exp = load_experiment(path, quick=quick)
     out = Path(out) if out else Path("reports") / (exp.name + ("_quick" if quick else ""))
@@ -372,6 +373,9 @@ def run_landing_experiment(path, out=None, quick: bool = False, progress: bool =
                 "wall_per_fresh_landing_s": (sum(walls) / fresh) if fresh else None,
                 "load_average_start": load0, "load_average_end": os.getloadavg(),
                 "code_sha256": code_hash,
+                # the rendering code of the camera in the loop; a finished landing is reused only when
+                # its id (which hashes this and code_sha256) matches, so nothing stale is reused
+                "dataset_code_hash": dataset_code_hash()[:8], "reuse_stale": False,
                 "machine": {"platform": platform.platform(), "cpus": os.cpu_count(), "python": sys.version.split()[0]},
                 "versions": _versions()}
     from mirrorbench.flight.log import write_json
@@ -395,6 +399,7 @@ def rebuild_report(out, experiment=None) -> Path:
     info = json.loads((out / "run.json").read_text())
     exp = load_experiment(experiment or info["experiment"], quick=bool(info.get("quick")))
     runs = pd.read_parquet(out / "runs.parquet")
+    _atomic_df(runs, out / "runs.csv", "csv")
     return write_landing_report(out, exp, runs, _replay_table(exp, runs, out / "flights"), info)
 
 

@@ -8,6 +8,7 @@ compared on PAIRED landings (same start and seed).
 
 from __future__ import annotations
 
+import json
 import math
 import shutil
 from pathlib import Path
@@ -259,9 +260,17 @@ def write_landing_report(out: Path, exp, runs: pd.DataFrame, replay_rows: pd.Dat
             g = g[np.isfinite(g["duration_s"])]
             if len(g):
                 med = g.iloc[int(np.argsort(g["duration_s"].to_numpy())[len(g) // 2])]
-                src = out / "flights" / med["landing_id"] / "flight_xyz.png"
+                fdir = out / "flights" / med["landing_id"]
+                src = fdir / "flight_xyz.png"
                 if src.is_file():
                     shutil.copyfile(src, out / f"fig12_{c}.png")
+                    plots[f"fig12_{c}"] = out / f"fig12_{c}.png"
+                elif (fdir / "flight.parquet").is_file():  # the per-flight plot is not kept: redraw it
+                    from mirrorbench.flight.log import flight_title, plot_flight
+
+                    summ = json.loads((fdir / "summary.json").read_text())
+                    plot_flight(pd.read_parquet(fdir / "flight.parquet"), out / f"fig12_{c}.png",
+                                title=flight_title(summ["controller"], summ["seed"], summ))
                     plots[f"fig12_{c}"] = out / f"fig12_{c}.png"
     sp = plot_sensitivity(sens, out / "sensitivity.png")
     if sp is not None:

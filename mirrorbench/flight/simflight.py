@@ -75,7 +75,7 @@ def dataclasses_asdict(obj) -> dict:
 def fly_simulation(scene, params: FlightParams, seed: int, out_dir, renderer=None, faults=None, plot: bool = True,
                    extra_summary: dict | None = None, perception_wrapper=None) -> dict:
     """Fly one simulated landing and write its files; returns the summary dict."""
-    from mirrorbench.flight.log import landing_summary, plot_flight, write_json, write_parquet
+    from mirrorbench.flight.log import flight_title, landing_summary, plot_flight, write_json, write_parquet
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -119,12 +119,7 @@ def fly_simulation(scene, params: FlightParams, seed: int, out_dir, renderer=Non
         (out / "traceback.txt").write_text(result.traceback)
     write_json(summary, out / "summary.json")
     if plot:
-        err = summary["landing_error_m"]
-        title = (f"{params.controller.name}, seed {seed}: " + ("landed" if summary["landed"] else "NOT landed")
-                 + (f", error {100 * err:.1f} cm" if err is not None else "")
-                 + (f", {summary['duration_s']:.1f} s" if summary["duration_s"] is not None else "")
-                 + f" ({summary['end_reason']})")
-        plot_flight(df, out / "flight_xyz.png", title=title)
+        plot_flight(df, out / "flight_xyz.png", title=flight_title(params.controller.name, seed, summary))
     return summary
 
 
