@@ -185,3 +185,35 @@ def test_calibrated_geometry_carries_the_plane():
     assert abs(g.up_slope_cam @ g.normal_cam) < 1e-12 and abs(g.lateral_cam @ g.normal_cam) < 1e-12
     # the calibrated rectangle is the true one (same edge line and size in this model)
     assert np.allclose(g.corners_cam, g_true.corners_cam, atol=2e-4)
+
+
+def test_the_committed_study_config_drives_the_hand_eye_runs_with_integer_seeds(monkeypatch):
+    """experiments/calibration.toml through handeye_studies, with the renders replaced by the
+    exact board poses: TOML lists load as floats, and a float seed or repeat count broke the
+    pose sequence (numpy's SeedSequence takes ints only)."""
+    from pathlib import Path
+
+    from mirrorbench.calib import report
+    from mirrorbench.calib.handeye import DEFAULT_METHOD
+
+    exp = report.load_experiment(Path(__file__).resolve().parents[1] / "experiments" / "calibration.toml")
+    seen = []
+
+    class ExactBoard(report._HandEyeBench):
+        def __init__(self, st):  # no renderer: the board poses are the sequence's own
+            self.st, self.frames, self._cache = st, 0, {}
+            self.mount = CameraMount(pitch_deg=st.true_pitch_deg, roll_deg=st.true_roll_deg)
+            self.renderer = type("NoRenderer", (), {"close": lambda self: None})()
+
+        def board_poses(self, seq, key):
+            seen.append(key)
+            return [seq.T_cam_board(k) for k in range(len(seq.holds))]
+
+    monkeypatch.setattr(report, "_HandEyeBench", ExactBoard)
+    out = report.handeye_studies(exp.handeye, log=lambda *a: None)
+    assert seen and all(isinstance(k[0], int) and isinstance(k[2], int) for k in seen)
+    noise = out["noise"]
+    assert len(noise) == len(exp.handeye.noise_deg) * len(exp.handeye.seeds)
+    # exact board poses and noise-free IMU: the default method recovers the mount (1 deg IMU rounding)
+    exact = noise[(noise.noise_deg == 0.0) & (noise.refused == "")]
+    assert len(exact) and (exact[f"err_{DEFAULT_METHOD}_deg"] < 1.0).all()
