@@ -88,9 +88,8 @@ def imports_of(path: Path, module: str | None = None) -> set[str]:
                 mod = node.module or ""
             if mod.startswith("mirrorbench"):
                 out.add(mod)
-                # "from mirrorbench import sensor" imports the subpackage itself
-                out.update(f"{mod}.{a.name}" for a in node.names
-                           if mod == "mirrorbench" and a.name in STAGES)
+                # "from mirrorbench.bench import runner" may import a submodule: keep the name
+                out.update(f"{mod}.{a.name}" for a in node.names)
     return out
 
 
@@ -119,8 +118,8 @@ def test_walker_sees_lazy_and_relative_imports(tmp_path):
                  "def f():\n    from mirrorbench.bench import runner\n    import mirrorbench.flight.sim\n"
                  "    from mirrorbench import calib\n    import numpy\n")
     found = imports_of(q, "mirrorbench.detect.probe")
-    assert found == {"mirrorbench.detect.types", "mirrorbench.bench", "mirrorbench.flight.sim",
-                     "mirrorbench", "mirrorbench.calib"}
+    assert found == {"mirrorbench.detect.types", "mirrorbench.detect.types.Detection", "mirrorbench.bench",
+                     "mirrorbench.bench.runner", "mirrorbench.flight.sim", "mirrorbench", "mirrorbench.calib"}
     stages = {stage_of(m) for m in found} - {"detect", "base"}
     assert stages == {"bench", "flight", "calib"} and all(rank(t) > rank("detect") for t in stages)
     assert module_name(PKG / "detect" / "types.py") == "mirrorbench.detect.types"
