@@ -8,7 +8,7 @@ STAMP   = $(VENV)/.installed
 DJT_VENV  ?= .venv-djitellopy
 DJT_STAMP  = $(DJT_VENV)/.installed
 
-.PHONY: setup test table1 bench doctor clean djitellopy-venv
+.PHONY: setup test table1 reports bench doctor clean djitellopy-venv
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -31,6 +31,9 @@ test: $(STAMP) $(DJT_STAMP)
 
 table1: $(STAMP)
 	$(VENV)/bin/mirrorbench run experiments/table1.toml
+
+reports: $(STAMP)
+	experiments/regenerate_reports.sh
 
 bench: $(STAMP)
 	$(PY) experiments/perf/run_all.py

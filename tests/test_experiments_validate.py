@@ -50,3 +50,30 @@ def test_a_point_outside_the_room_is_caught(tmp_path):
         exp = load_experiment(tmp_path / "range.toml")
         for p in exp.points(False):
             point_scene(exp.base_scene(False), p, exp.source, exp.variants)
+
+
+def _sunlit_points_in_a_closed_room(path) -> list:
+    exp = load_experiment(path)
+    bad = []
+    for quick in (False, True):
+        base = exp.base_scene(quick)
+        for p in exp.points(quick):
+            sc = point_scene(base, p, exp.source, exp.variants)
+            if sc.lighting.kind == "outdoor" and sc.room.enabled:
+                bad.append(p)
+    return bad
+
+
+@pytest.mark.parametrize("path", sorted(p for p in EXPERIMENTS.glob("*.toml") if p.name not in OWN_LOADER),
+                         ids=lambda p: p.stem)
+def test_no_point_puts_the_sun_outside_a_closed_room(path):
+    """Sunlight cannot reach the floor through the office's walls and ceiling: such a point renders
+    black (the realism study's outdoor variants once did, 0 detections in 40 frames)."""
+    assert not _sunlit_points_in_a_closed_room(path)
+
+
+def test_a_sunlit_point_in_the_room_is_caught(tmp_path):
+    text = (EXPERIMENTS / "realism.toml").read_text().replace("room.enabled = false", "")
+    text = text.replace('scene = "../scenes/', f'scene = "{EXPERIMENTS.parent}/scenes/')
+    (tmp_path / "realism.toml").write_text(text)
+    assert _sunlit_points_in_a_closed_room(tmp_path / "realism.toml")
