@@ -90,7 +90,12 @@ def _save(fig, out: Path, name: str, files: list) -> None:
 def load_experiment(path) -> CalibrationExperiment:
     exp = build(CalibrationExperiment, read_toml(path), str(path))
     parse_orders(exp.handeye.orders, str(path))
-    return exp
+    # the schema loads every list as floats; seeds and counts are integers (numpy seeds take ints only)
+    he = dataclasses.replace(exp.handeye, seeds=[int(v) for v in exp.handeye.seeds],
+                             repeats=[int(v) for v in exp.handeye.repeats])
+    mi = dataclasses.replace(exp.mirror, seeds=[int(v) for v in exp.mirror.seeds],
+                             views=[int(v) for v in exp.mirror.views])
+    return dataclasses.replace(exp, handeye=he, mirror=mi)
 
 
 def parse_orders(text: str, source: str = "<config>") -> list[tuple]:
@@ -185,7 +190,7 @@ def handeye_studies(st: HandEyeStudy, log=print) -> dict:
     try:
         rows = []
         for nz in st.noise_deg:
-            for s in map(int, st.seeds):  # TOML lists load as floats
+            for s in st.seeds:
                 imu = TelloImuModel(noise_deg=nz, yaw_drift_deg_per_min=st.default_drift_deg_per_min)
                 rows.append({"noise_deg": nz, **b.run(s, imu)})
         noise = pd.DataFrame(rows)
@@ -193,7 +198,7 @@ def handeye_studies(st: HandEyeStudy, log=print) -> dict:
         rows = []
         for dr in st.drift_deg_per_min:
             for fit in (True, False):
-                for s in map(int, st.seeds):  # TOML lists load as floats
+                for s in st.seeds:
                     imu = TelloImuModel(noise_deg=st.default_noise_deg, yaw_drift_deg_per_min=dr)
                     rows.append({"drift_deg_per_min": dr, "drift_fit": fit, **b.run(s, imu, drift_fit=fit)})
         drift = pd.DataFrame(rows)
@@ -201,12 +206,12 @@ def handeye_studies(st: HandEyeStudy, log=print) -> dict:
         rows = []
         imu = TelloImuModel(noise_deg=st.default_noise_deg, yaw_drift_deg_per_min=st.default_drift_deg_per_min)
         for o in parse_orders(st.orders):
-            for s in map(int, st.seeds):  # TOML lists load as floats
+            for s in st.seeds:
                 rows.append({"motion_set": "-".join(map(str, o)), "n_motions": len(o) - 1, **b.run(s, imu, order=o)})
-        for rep in map(int, st.repeats):
+        for rep in st.repeats:
             if rep == 1:
                 continue
-            for s in map(int, st.seeds):  # TOML lists load as floats
+            for s in st.seeds:
                 o = SequenceConfig().order
                 rows.append({"motion_set": f"paper x{rep}", "n_motions": len(o) * rep - 1,
                              **b.run(s, imu, order=o, repeats=rep, jitter=2.0)})
@@ -225,7 +230,7 @@ def mirror_studies(st: MirrorStudy, log=print) -> dict:
     cfg = dataclasses.replace(MirrorSessionConfig(), tilt_true_deg=st.tilt_true_deg,
                               tilt_nominal_deg=st.tilt_nominal_deg)
     rows, prop = [], []
-    for s in map(int, st.seeds):  # TOML lists load as floats
+    for s in st.seeds:
         with tempfile.TemporaryDirectory() as td:
             sim = write_mirror_session(td, cfg, seed=s, scale=st.scale, spp=st.spp)
             obs = load_mirror_observations(td)
@@ -234,7 +239,7 @@ def mirror_studies(st: MirrorStudy, log=print) -> dict:
         n_t = np.asarray(truth["normal_cam"])
         rng = np.random.default_rng(s)
         nv = len(obs["P_views"])
-        for k in map(int, st.views):
+        for k in st.views:
             if k > nv:
                 continue
             idx = sorted(rng.choice(nv, size=k, replace=False))
