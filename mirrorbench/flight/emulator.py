@@ -657,8 +657,9 @@ class TelloEmulator:
                 f.active = on
                 self._fault_note(f, "starts" if on else "ends")
 
-    def _state_loop(self) -> None:
-        period = 1.0 / sdk.STATE_RATE_HZ
+    def _ticks(self, period: float):
+        """Yield every ``period`` s of wall-clock time until stopped (a late tick restarts the
+        schedule from now instead of bursting to catch up)."""
         nxt = time.monotonic()
         while not self._stop.is_set():
             nxt += period
@@ -667,6 +668,10 @@ class TelloEmulator:
                 time.sleep(delay)
             else:
                 nxt = time.monotonic()
+            yield
+
+    def _state_loop(self) -> None:
+        for _ in self._ticks(1.0 / sdk.STATE_RATE_HZ):
             t = self.now()
             if self.client_ip is None:
                 continue
@@ -734,16 +739,9 @@ class TelloEmulator:
                 time.sleep(period - el)
 
     def _video_loop(self) -> None:
-        period = 1.0 / self.cfg.fps
         grey = np.full((sdk.STREAM_HEIGHT, sdk.STREAM_WIDTH, 3), GREY_LEVEL, np.uint8)
-        enc, frozen, nxt = None, None, time.monotonic()
-        while not self._stop.is_set():
-            nxt += period
-            delay = nxt - time.monotonic()
-            if delay > 0:
-                time.sleep(delay)
-            else:
-                nxt = time.monotonic()
+        enc, frozen = None, None
+        for _ in self._ticks(1.0 / self.cfg.fps):
             if not self.streaming or self.client_ip is None:
                 enc = None
                 continue
