@@ -21,7 +21,7 @@ PKG = Path(mirrorbench.__file__).resolve().parent
 #: command-line entry point imports everything.
 STAGES = ("config", "optics", "markers", "render", "sensor", "dataset", "detect", "pose", "calib",
           "bench", "flight")
-BASE = {"errors", "transforms", "colour", "lazy_api", "__init__"}
+BASE = {"errors", "transforms", "colour", "lazy_api", "atomic_io", "__init__"}
 TOP = {"cli"}
 
 #: (importer stage, imported stage): why the edge still points backwards. Every entry is a debt.

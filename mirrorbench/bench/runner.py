@@ -38,6 +38,7 @@ from pathlib import Path
 import numpy as np
 
 from mirrorbench import __version__
+from mirrorbench.atomic_io import atomic_write, atomic_write_text
 from mirrorbench.bench import scoring
 from mirrorbench.bench.experiment import CLEAN_OVERRIDES, Experiment, config_hash, point_scene
 # the rendering-code hash (and DATASET_CODE, re-exported) live in dataset/ so that the calibration
@@ -550,20 +551,11 @@ def _with_point_cols(df, point_df):
 
 
 def _atomic_parquet(df, path: Path):
-    from mirrorbench.dataset.writer import temporary_name
-
-    tmp = temporary_name(path)
-    try:
-        df.to_parquet(tmp, index=False)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
+    atomic_write(path, lambda p: df.to_parquet(p, index=False))
 
 
 def _atomic_text(text: str, path: Path):
-    from mirrorbench.dataset.writer import atomic_write_bytes
-
-    atomic_write_bytes(path, text.encode())
+    atomic_write_text(path, text)
 
 
 def _json_default(o):

@@ -44,6 +44,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mirrorbench.atomic_io import atomic_write
 from mirrorbench.errors import ConfigError, InputError
 from mirrorbench.flight import sdk
 
@@ -470,9 +471,8 @@ class TelloEmulator:
 
         self.log_dir.mkdir(parents=True, exist_ok=True)
         path = self.log_dir / "emulator.parquet"
-        tmp = path.with_suffix(".parquet.tmp")
-        pd.DataFrame(list(self._rows)).to_parquet(tmp, index=False)
-        tmp.replace(path)
+        rows = pd.DataFrame(list(self._rows))
+        atomic_write(path, lambda p: rows.to_parquet(p, index=False))
         return path
 
     def __enter__(self):

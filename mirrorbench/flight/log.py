@@ -25,11 +25,12 @@ from __future__ import annotations
 
 import json
 import math
-import os
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
+
+from mirrorbench.atomic_io import atomic_write
 
 LOG_COLUMNS = {
     "t_s": float, "t_sim_s": float, "phase": str, "event": str, "frame_index": int, "frame_age_s": float,
@@ -77,18 +78,8 @@ class FlightLog:
         return pd.DataFrame(data)
 
 
-def _atomic_write(path: Path, write) -> None:
-    tmp = path.with_name("." + path.name + ".tmp")
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-
-
 def write_parquet(df: pd.DataFrame, path: Path) -> None:
-    _atomic_write(Path(path), lambda p: df.to_parquet(p, index=False, compression="zstd"))
+    atomic_write(path, lambda p: df.to_parquet(p, index=False, compression="zstd"))
 
 
 def write_json(obj, path: Path) -> None:
@@ -97,7 +88,7 @@ def write_json(obj, path: Path) -> None:
             json.dump(obj, fh, indent=2, sort_keys=True, default=_json_default)
             fh.write("\n")
 
-    _atomic_write(Path(path), w)
+    atomic_write(path, w)
 
 
 def _json_default(o):

@@ -44,6 +44,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from mirrorbench.atomic_io import atomic_write
 from mirrorbench.config.schema import apply_overrides, build, read_toml, spec
 from mirrorbench.errors import ConfigError
 
@@ -438,12 +439,11 @@ def _replays(exp, runs: pd.DataFrame, flights: Path, progress: bool) -> pd.DataF
 
 
 def _atomic_df(df: pd.DataFrame, path: Path, kind: str) -> None:
-    tmp = path.with_name("." + path.name + ".tmp")
+    """``df`` as CSV (6 significant digits) or Parquet, written atomically."""
     if kind == "csv":
-        df.to_csv(tmp, index=False, float_format="%.6g")
+        atomic_write(path, lambda p: df.to_csv(p, index=False, float_format="%.6g"))
     else:
-        df.to_parquet(tmp, index=False)
-    os.replace(tmp, path)
+        atomic_write(path, lambda p: df.to_parquet(p, index=False))
 
 
 def _versions() -> dict:

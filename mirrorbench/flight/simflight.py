@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mirrorbench.atomic_io import atomic_write_bytes
 from mirrorbench.flight.params import FlightParams
 
 #: ``--quick``: the acceptance flight's settings (4 spp at 480x360, 10 Hz, no blur, 0.2 s latency).
@@ -142,12 +143,6 @@ def scene_record(scene) -> dict:
 
 
 def write_toml(data: dict, path) -> None:
-    import os
-
     import tomli_w
 
-    path = Path(path)
-    tmp = path.with_name("." + path.name + ".tmp")
-    with open(tmp, "wb") as fh:
-        tomli_w.dump(_none_to_str(data), fh)
-    os.replace(tmp, path)
+    atomic_write_bytes(path, tomli_w.dumps(_none_to_str(data)).encode())

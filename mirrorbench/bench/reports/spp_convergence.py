@@ -21,6 +21,7 @@ import math
 
 import numpy as np
 
+from mirrorbench.atomic_io import atomic_write
 from mirrorbench.bench import plots
 from mirrorbench.bench.analysis import frame_outcomes, paired_summary, with_points
 from mirrorbench.bench.markdown import (METHOD_ROWS, fmt, md_table, pvalue, rate_ci, rerun_line, setup_lines)
@@ -281,7 +282,5 @@ def measure_noise_budget(exp, out, quick: bool = False, clean: bool = False, see
         return False
     nb = pd.concat(tables, ignore_index=True)
     cols = [c for c in nb.columns if c.count(".")] + [c for c in nb.columns if not c.count(".")]
-    tmp = out / (NOISE_BUDGET + ".tmp")
-    nb[cols].to_parquet(tmp, index=False)
-    tmp.replace(out / NOISE_BUDGET)
+    atomic_write(out / NOISE_BUDGET, lambda p: nb[cols].to_parquet(p, index=False))
     return True
