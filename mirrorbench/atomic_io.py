@@ -11,16 +11,18 @@ from pathlib import Path
 TMP_MARK = ".tmp-"
 
 
-def temporary_name(path) -> Path:
-    """A collision-free temporary next to ``path``."""
+def temporary_name(path, suffix: str = "") -> Path:
+    """A collision-free temporary next to ``path``, ending in ``suffix`` (for writers that pick
+    the format by the extension)."""
     path = Path(path)
-    return path.with_name(f"{path.name}{TMP_MARK}{uuid.uuid4().hex}")
+    return path.with_name(f"{path.name}{TMP_MARK}{uuid.uuid4().hex}{suffix}")
 
 
-def atomic_write(path, write) -> Path:
-    """``write(tmp_path)`` writes the file; it then replaces ``path`` in one step. Returns ``path``."""
+def atomic_write(path, write, suffix: str = "") -> Path:
+    """``write(tmp_path)`` writes the file (``tmp_path`` ends in ``suffix``); it then replaces
+    ``path`` in one step. Returns ``path``."""
     path = Path(path)
-    tmp = temporary_name(path)
+    tmp = temporary_name(path, suffix)
     try:
         write(tmp)
         os.replace(tmp, path)

@@ -12,7 +12,7 @@ from mirrorbench.errors import MirrorbenchError
 #: Modules exposing ``register(subparsers)``; each adds parsers with ``set_defaults(func=...)``.
 COMMAND_MODULES = (
     "mirrorbench.dataset.commands",   # render
-    "mirrorbench.render.commands",    # doctor
+    "mirrorbench.dataset.doctor",     # doctor
     "mirrorbench.pose.commands",      # detect (detection + pose: it lives at the pose stage)
     "mirrorbench.bench.commands",     # run, report
     "mirrorbench.calib.commands",     # calibrate

@@ -5,11 +5,17 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 #: Body FRD axes (x forward, y right, z down) in the world (x forward, y left, z up) at zero
 #: attitude: y and z flip. ``R_world_body`` of a level drone heading along world +x.
 R_WORLD_BODY_LEVEL = np.diag([1.0, -1.0, -1.0])
+
+#: OpenCV camera axes expressed in the body frame for a level, forward-looking camera:
+#: camera x (right) = body y, camera y (down) = body z, camera z (forward) = body x.
+R_BODY_CAM_LEVEL = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
 
 
 def make_T(R: np.ndarray, t) -> np.ndarray:
@@ -81,3 +87,12 @@ def project_to_so3(M: np.ndarray) -> np.ndarray:
     U, _, Vt = np.linalg.svd(M)
     D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
     return U @ D @ Vt
+
+
+def T_body_cam_mounted(lens_position_m, pitch_deg: float, roll_deg: float = 0.0,
+                       yaw_deg: float = 0.0) -> np.ndarray:
+    """4x4 ``T_body_cam`` of a camera mounted at ``lens_position_m`` (body FRD, m) whose optical
+    axis is turned ``pitch_deg`` DOWN from the body x axis (then rolled and yawed, degrees)."""
+    R = (rot_z(math.radians(yaw_deg)) @ rot_y(-math.radians(pitch_deg))
+         @ rot_x(math.radians(roll_deg)) @ R_BODY_CAM_LEVEL)
+    return make_T(R, lens_position_m)

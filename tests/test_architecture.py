@@ -2,10 +2,9 @@
 -> detect -> pose -> calib -> bench -> flight (docs/architecture.md).
 
 The walk reads every module's source with ``ast`` and collects every ``import`` it contains,
-including the lazy ones inside functions, so a deferred import cannot hide a backward edge.
-``KNOWN_BACKWARD`` lists the edges that still point backwards, each with why; the test fails on
-any other backward edge, and on a listed edge that no longer exists (so the list stays exact and
-shrinks as they are fixed).
+including the lazy ones inside functions, so a deferred import cannot hide a backward edge. No
+backward edge is allowed, and only ``render/`` may import Mitsuba or Dr.Jit; both checks are shown
+to fire on a copy of the package with one planted lazy import.
 """
 
 from __future__ import annotations
@@ -21,28 +20,12 @@ PKG = Path(mirrorbench.__file__).resolve().parent
 #: command-line entry point imports everything.
 STAGES = ("config", "optics", "markers", "render", "sensor", "dataset", "detect", "pose", "calib",
           "bench", "flight")
-BASE = {"errors", "transforms", "colour", "lazy_api", "atomic_io", "__init__"}
+BASE = {"errors", "transforms", "colour", "lazy_api", "atomic_io", "source_hash", "__init__"}
 TOP = {"cli"}
-
-#: (importer stage, imported stage): why the edge still points backwards. Every entry is a debt.
-KNOWN_BACKWARD = {
-    ("config", "optics"): "Scene.camera_model()/mirror_model() build optics models from config",
-    ("config", "markers"): "Scene.marker_model() builds the marker model from config",
-    ("config", "sensor"): "config/scene.py holds SensorConfig/VideoConfig defined in sensor/config.py",
-    ("render", "sensor"): "render/commands.py (`mirrorbench render`, `doctor`) renders through "
-                          "sensor.pipeline and prints sensor.noise_budget's table",
-    ("sensor", "dataset"): "sensor/pipeline.py (render_realistic_dataset) drives the dataset writer",
-}
-
-#: Modules outside render/ that still import mitsuba/drjit themselves (a debt, like the above).
-KNOWN_MITSUBA_OUTSIDE_RENDER = {
-    "mirrorbench.dataset.writer": "encode_exr writes EXR through mi.Bitmap (OpenCV's wheel has no EXR)",
-    "mirrorbench.dataset.distributed": "each Dask worker sets its drjit thread count",
-}
 
 
 def stage_of(module: str) -> str | None:
-    """'mirrorbench.render.sensor' -> 'render'; base modules -> 'base'; others -> None."""
+    """'mirrorbench.render.camera_plugin' -> 'render'; base modules -> 'base'; others -> None."""
     parts = module.split(".")
     if parts[0] != "mirrorbench":
         return None
@@ -61,8 +44,8 @@ def rank(stage: str) -> int:
     return STAGES.index(stage)
 
 
-def module_name(path: Path) -> str:
-    rel = path.relative_to(PKG.parent).with_suffix("")
+def module_name(path: Path, pkg: Path = PKG) -> str:
+    rel = path.relative_to(pkg.parent).with_suffix("")
     parts = list(rel.parts)
     if parts[-1] == "__init__":
         parts = parts[:-1]
@@ -93,15 +76,16 @@ def imports_of(path: Path, module: str | None = None) -> set[str]:
     return out
 
 
-def stage_edges() -> dict[tuple[str, str], list[str]]:
-    """{(importer stage, imported stage): ['importer -> imported', ...]} for backward edges."""
+def stage_edges(pkg: Path = PKG) -> dict[tuple[str, str], list[str]]:
+    """{(importer stage, imported stage): ['importer -> imported', ...]} for backward edges of the
+    package at ``pkg``."""
     edges: dict[tuple[str, str], list[str]] = {}
-    for path in sorted(PKG.rglob("*.py")):
-        src = module_name(path)
+    for path in sorted(pkg.rglob("*.py")):
+        src = module_name(path, pkg)
         s = stage_of(src)
         if s is None:
             continue
-        for mod in imports_of(path):
+        for mod in imports_of(path, src):
             t = stage_of(mod)
             if t is None or t == s:
                 continue
@@ -125,24 +109,42 @@ def test_walker_sees_lazy_and_relative_imports(tmp_path):
     assert module_name(PKG / "detect" / "types.py") == "mirrorbench.detect.types"
 
 
-def test_no_new_backward_stage_imports():
-    edges = stage_edges()
-    new = {k: v for k, v in edges.items() if k not in KNOWN_BACKWARD}
-    assert not new, "stages importing a LATER stage (docs/architecture.md):\n" + "\n".join(
-        f"  {s} -> {t}: " + "; ".join(v) for (s, t), v in sorted(new.items()))
-    gone = sorted(set(KNOWN_BACKWARD) - set(edges))
-    assert not gone, f"fixed (remove from KNOWN_BACKWARD): {gone}"
-
-
-def test_only_render_imports_mitsuba():
+def mitsuba_users(pkg: Path = PKG) -> set[str]:
+    """Modules of the package at ``pkg`` that import mitsuba or drjit (lazily or not)."""
     users = set()
-    for path in PKG.rglob("*.py"):
+    for path in pkg.rglob("*.py"):
         tree = ast.parse(path.read_text())
         for node in ast.walk(tree):
             names = ([a.name for a in node.names] if isinstance(node, ast.Import)
                      else [node.module or ""] if isinstance(node, ast.ImportFrom) else [])
             if any(n.split(".")[0] in ("mitsuba", "drjit") for n in names):
-                users.add(module_name(path))
-    outside = {u for u in users if stage_of(u) != "render"}
+                users.add(module_name(path, pkg))
+    return users
+
+
+def test_no_backward_stage_imports():
+    edges = stage_edges()
+    assert not edges, "stages importing a LATER stage (docs/architecture.md):\n" + "\n".join(
+        f"  {s} -> {t}: " + "; ".join(v) for (s, t), v in sorted(edges.items()))
+
+
+def test_only_render_imports_mitsuba():
+    users = mitsuba_users()
     assert any(stage_of(u) == "render" for u in users)
-    assert outside == set(KNOWN_MITSUBA_OUTSIDE_RENDER), sorted(outside)
+    outside = sorted(u for u in users if stage_of(u) != "render")
+    assert not outside, outside
+
+
+def test_checks_find_a_planted_lazy_backward_import(tmp_path):
+    # a copy of the package with one lazy import planted in the config stage, inside a function
+    copy = tmp_path / "mirrorbench"
+    for path in PKG.rglob("*.py"):
+        dst = copy / path.relative_to(PKG)
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        dst.write_text(path.read_text())
+    with open(copy / "config" / "scene.py", "a") as f:
+        f.write("\n\ndef _planted():\n    from mirrorbench.flight import sim\n    import drjit\n")
+    edges = {k: sorted(v) for k, v in stage_edges(copy).items()}
+    assert edges == {("config", "flight"): ["mirrorbench.config.scene -> mirrorbench.flight",
+                                            "mirrorbench.config.scene -> mirrorbench.flight.sim"]}
+    assert mitsuba_users(copy) - mitsuba_users() == {"mirrorbench.config.scene"}

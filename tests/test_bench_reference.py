@@ -14,31 +14,33 @@ from mirrorbench.bench.reference import ReferenceCropRenderer, marker_windows
 from mirrorbench.config.scene import load_scene
 from mirrorbench.errors import InputError
 from mirrorbench.transforms import apply_T, inv_T
+from mirrorbench.markers import marker_model
+from mirrorbench.optics import camera_model, camera_mount, mirror_model
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENE = ROOT / "scenes" / "table1_indoor.toml"
 
 
 def _T_cam_marker(scene):
-    mount = scene.camera_mount()
+    mount = camera_mount(scene)
     return inv_T(scene.T_world_body(mount.T_body_cam) @ mount.T_body_cam) @ scene.T_world_marker()
 
 
 def _sheet_corners(scene):
-    s = scene.marker_model().sheet_side_m / 2
+    s = marker_model(scene).sheet_side_m / 2
     return np.array([[-s, s, 0], [s, s, 0], [s, -s, 0], [-s, -s, 0]], float)
 
 
 @pytest.mark.parametrize("distance, view", [(3.4, "forward"), (4.2, "forward"), (1.0, "mirror")])
 def test_marker_windows_hold_the_projected_sheet_with_the_margin(distance, view):
     sc = load_scene(SCENE, [f"rig.distance_m={distance}"])
-    cam, geom = sc.camera_model(), sc.mirror_model().geometry(sc.camera_mount())
-    win = marker_windows(cam, geom, _T_cam_marker(sc), sc.marker_model().sheet_side_m, margin_px=16)
+    cam, geom = camera_model(sc), mirror_model(sc).geometry(camera_mount(sc))
+    win = marker_windows(cam, geom, _T_cam_marker(sc), marker_model(sc).sheet_side_m, margin_px=16)
     assert set(win) == {view}
     x0, y0, w, h = win[view]
     # independent projection of the four sheet corners (forward: direct; mirror: the virtual point D p)
     P = apply_T(_T_cam_marker(sc), _sheet_corners(sc))
-    uv = cam.project(P if view == "forward" else apply_T(geom.D, P))
+    uv = cam.project(P if view == "forward" else apply_T(geom.reflection_T, P))
     assert (uv[:, 0] >= x0 + 15).all() and (uv[:, 0] <= x0 + w - 16).all()
     assert (uv[:, 1] >= y0 + 15).all() and (uv[:, 1] <= y0 + h - 16).all()
     # and not much more than the sheet's bounding box plus the margin
@@ -50,7 +52,7 @@ class _ConstRenderer:
     """Returns spp everywhere (a full frame or the crop)."""
 
     def __init__(self, scene):
-        self.camera = scene.camera_model()
+        self.camera = camera_model(scene)
         self.calls = []
 
     def render(self, T_world_body, T_world_marker=None, spp=None, seed=0, crop=None):
@@ -82,8 +84,8 @@ class _MarkerRenderer:
 
     def __init__(self, scene):
         self.scene = scene
-        self.camera = scene.camera_model()
-        self.T_body_cam = scene.camera_mount().T_body_cam
+        self.camera = camera_model(scene)
+        self.T_body_cam = camera_mount(scene).T_body_cam
         self.calls = []
 
     def render(self, T_world_body, T_world_marker=None, spp=None, seed=0, crop=None):
@@ -93,7 +95,7 @@ class _MarkerRenderer:
         cam = self.camera
         T_wm = self.scene.T_world_marker() if T_world_marker is None else T_world_marker
         T_cm = inv_T(np.asarray(T_world_body) @ self.T_body_cam) @ T_wm
-        tex = self.scene.marker_model().texture(8).astype(np.float32) / 255.0
+        tex = marker_model(self.scene).texture(8).astype(np.float32) / 255.0
         n = tex.shape[0]
         uv = cam.project(apply_T(T_cm, _sheet_corners(self.scene))).astype(np.float32)
         H = cv2.getPerspectiveTransform(np.float32([[0, 0], [n, 0], [n, n], [0, n]]), uv)

@@ -135,7 +135,7 @@ def test_refine_plane_recovers_a_perturbed_tilt_from_projected_corners():
     for _ in range(4):  # floor points below and ahead of the lens, seen in the mirror
         P = rng.uniform([-0.2, 0.4, 0.2], [0.2, 0.9, 0.5], (28, 3))
         P_views.append(P)
-        uv_views.append(CAM.project(apply_T(g_true.D, P)) + rng.normal(0, 0.1, (28, 2)))
+        uv_views.append(CAM.project(apply_T(g_true.reflection_T, P)) + rng.normal(0, 0.1, (28, 2)))
     pl = refine_plane(MirrorPlane(g_nom.normal_cam, g_nom.offset_m), P_views, uv_views, CAM)
     assert pl.tilt_deg(mount.T_body_cam) == pytest.approx(31.5, abs=0.05)
     assert MirrorPlane(g_nom.normal_cam, g_nom.offset_m).tilt_deg(mount.T_body_cam) == pytest.approx(30.0, abs=1e-9)
@@ -154,7 +154,7 @@ def test_top_view_error_is_twice_the_tilt_error_times_the_distance():
         d = c / np.linalg.norm(c)
         d_ref = d - 2 * (d @ g0.normal_cam) * g0.normal_cam
         P = c + r * d_ref
-        e = top_view_error_m(g1.D, g0.D, P[None])[0]
+        e = top_view_error_m(g1.reflection_T, g0.reflection_T, P[None])[0]
         dist = np.linalg.norm(np.cross(P - hinge, g0.lateral_cam))  # distance to the hinge line
         assert e == pytest.approx(2 * math.radians(1.0) * dist, rel=0.03)
 
@@ -181,7 +181,7 @@ def test_calibrated_geometry_carries_the_plane():
     g_true = MirrorModel(tilt_deg=31.5).geometry(mount)
     g_nom = MirrorModel(tilt_deg=30.0).geometry(mount)
     g = calibrated_geometry(g_nom, MirrorPlane(g_true.normal_cam, g_true.offset_m))
-    assert np.allclose(g.D, g_true.D, atol=1e-12)
+    assert np.allclose(g.reflection_T, g_true.reflection_T, atol=1e-12)
     assert abs(g.up_slope_cam @ g.normal_cam) < 1e-12 and abs(g.lateral_cam @ g.normal_cam) < 1e-12
     # the calibrated rectangle is the true one (same edge line and size in this model)
     assert np.allclose(g.corners_cam, g_true.corners_cam, atol=2e-4)

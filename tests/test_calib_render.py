@@ -118,12 +118,12 @@ def test_nominal_mirror_misplaces_the_board_as_the_optics_model_predicts(mirror_
     for v in calib["views"][:2]:
         P = apply_T(inv_T(np.asarray(v["T_world_body"]) @ T_bc) @ np.asarray(calib["T_world_board"]), board.corners())
         img = cv2.imread(str(mirror_dir / v["file"]), cv2.IMREAD_GRAYSCALE)
-        uv = detect_corners(img, board, mask=mask, predicted_px=cam.project(apply_T(g_nom.D, P)))
+        uv = detect_corners(img, board, mask=mask, predicted_px=cam.project(apply_T(g_nom.reflection_T, P)))
         T_v, _ = board_pose(uv, board, cam, mirrored=True)
         centre_v = T_v[:3, 3]  # the virtual board centre, as measured
         true_c = P.mean(axis=0)
-        err_nom = np.linalg.norm(apply_T(g_nom.D, centre_v) - true_c)
+        err_nom = np.linalg.norm(apply_T(g_nom.reflection_T, centre_v) - true_c)
         err_cal = np.linalg.norm(apply_T(D_cal, centre_v) - true_c)
-        predicted = top_view_error_m(g_true.D, g_nom.D, true_c[None])[0]
+        predicted = top_view_error_m(g_true.reflection_T, g_nom.reflection_T, true_c[None])[0]
         assert err_nom == pytest.approx(predicted, rel=0.15)
         assert err_cal < 0.25 * err_nom

@@ -99,7 +99,7 @@ def test_tello_lens_follows_from_the_calibration_and_the_photo_facts():
     # (the circle of confusion, diameter in stream pixels, at z -> infinity)
     assert cam.defocus_blur_px(1e12) == pytest.approx(1.0, rel=0.01)
     assert cam.defocus_blur_px(cam.focus_distance_m / 2) == pytest.approx(1.0, rel=0.01)
-    from mirrorbench.sensor.config import SensorConfig
+    from mirrorbench.config.sensor import SensorConfig
 
     c = SensorConfig()
     assert c.pixels_per_stream_pixel == pytest.approx(t["native_pixels_per_stream_pixel"])

@@ -8,6 +8,7 @@ import pytest
 from mirrorbench.config import load_scene, scene_from_dict
 from mirrorbench.errors import ConfigError
 from mirrorbench.transforms import apply_T, inv_T
+from mirrorbench.optics import camera_mount
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -20,7 +21,7 @@ def test_shipped_scenes_load(name):
 
 def test_table1_rig_geometry():
     s = load_scene(ROOT / "scenes" / "table1_indoor.toml", ["rig.distance_m=3.0"])
-    T_world_cam = s.T_world_body() @ s.camera_mount().T_body_cam
+    T_world_cam = s.T_world_body() @ camera_mount(s).T_body_cam
     lens = T_world_cam[:3, 3]
     marker = s.T_world_marker()[:3, 3]
     assert lens[2] == pytest.approx(1.5)
@@ -75,5 +76,27 @@ def test_upright_marker_faces_the_drone_with_its_top_up():
     assert np.allclose(R[:, 1], [0, 0, 1])   # printed top up
     assert np.isclose(np.linalg.det(R), 1.0)
     # Independent check: the drone's lens sees the marker's front face.
-    lens = (s.T_world_body() @ s.camera_mount().T_body_cam)[:3, 3]
+    lens = (s.T_world_body() @ camera_mount(s).T_body_cam)[:3, 3]
     assert (lens - s.T_world_marker()[:3, 3]) @ R[:, 2] > 0
+
+
+def test_schema_list_of_int_fields_hold_ints_and_name_the_bad_item():
+    from dataclasses import dataclass
+
+    from mirrorbench.config.schema import build, spec
+
+    @dataclass(frozen=True)
+    class Study:
+        seeds: list[int] = spec([0], lo=0, hi=10)
+        weights: list = spec([0.5], lo=0.0, hi=1.0)
+
+    # TOML writes 3.0 for 3 in some files: an integral float is the integer, kept as int
+    s = build(Study, {"seeds": [1, 3.0], "weights": [1]}, "study.toml")
+    assert s.seeds == [1, 3] and all(type(v) is int for v in s.seeds)
+    assert s.weights == [1.0] and type(s.weights[0]) is float
+    with pytest.raises(ConfigError, match=r"study\.toml.*seeds\[1\]"):
+        build(Study, {"seeds": [1, 2.5]}, "study.toml")
+    with pytest.raises(ConfigError, match=r"seeds\[0\]"):
+        build(Study, {"seeds": [True]}, "study.toml")
+    with pytest.raises(ConfigError, match=r"seeds\[0\]"):
+        build(Study, {"seeds": [11]}, "study.toml")

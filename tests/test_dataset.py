@@ -20,6 +20,7 @@ from mirrorbench.dataset.groundtruth import frame_ground_truth
 from mirrorbench.dataset.reader import load_dataset, verify_dataset
 from mirrorbench.dataset.writer import default_frame_poses, linear_to_srgb8, render_dataset
 from mirrorbench.errors import InputError, MirrorbenchError
+from mirrorbench.optics import camera_model, camera_mount, mirror_model
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENE = ROOT / "scenes" / "table1_indoor.toml"
@@ -32,7 +33,7 @@ class FakeRenderer:
     variant = "fake"
 
     def __init__(self, scene, fail_at=None):
-        self.camera = scene.camera_model()
+        self.camera = camera_model(scene)
         self.calls = []
         self.fail_at = fail_at
 
@@ -67,13 +68,13 @@ def test_layout_manifest_and_table(scene, tmp_path):
                                "T_world_body", "T_vcam_marker", "edge_margin_px", "side_px", "distance_m"}
     assert df.corners_px.iloc[0].shape == (4, 2) and df.T_cam_marker.iloc[0].shape == (4, 4)
     assert df.corner_visible.iloc[0].dtype == bool
-    cam = scene.camera_model()
+    cam = camera_model(scene)
     assert np.allclose(man["camera"]["K"], cam.K) and man["camera"]["width"] == cam.width
     assert len(man["camera"]["dist"]) == 5
-    g = scene.mirror_model().geometry(scene.camera_mount())
+    g = mirror_model(scene).geometry(camera_mount(scene))
     assert np.allclose(man["mirror_plane_cam"]["normal"], g.normal_cam)
     assert man["mirror_plane_cam"]["offset_m"] == pytest.approx(g.offset_m)
-    assert np.allclose(man["T_body_cam"], scene.camera_mount().T_body_cam)
+    assert np.allclose(man["T_body_cam"], camera_mount(scene).T_body_cam)
     assert man["markers"]["outer"] == {"name": "outer", "id": 35, "side_m": 0.25}
     assert man["markers"]["inner"]["id"] == 18
     assert man["seed"] == 5 and man["spp"] == 2 and man["status"] == "complete"

@@ -17,6 +17,7 @@ from mirrorbench.detect.synthetic import background, paste_marker
 from mirrorbench.markers.nested import NestedMarker
 from mirrorbench.optics import CameraModel, CameraMount, MirrorModel
 from mirrorbench.transforms import apply_T, make_T, rot_x, rotation_angle
+from mirrorbench.optics import camera_model, camera_mount, mirror_model
 
 
 @pytest.fixture(scope="module")
@@ -30,9 +31,9 @@ def frames(tmp_path_factory):
     uv_fwd = cam.project(apply_T(T_fwd, X))
     # mirror: choose the virtual marker pose in view, then the real one is its reflection
     T_virt = make_T(rot_x(np.radians(-130)), [-0.03, -0.25, 1.6])
-    T_mir = geom.D @ T_virt @ np.diag([1.0, -1.0, 1.0, 1.0])  # real marker: proper rotation
+    T_mir = geom.reflection_T @ T_virt @ np.diag([1.0, -1.0, 1.0, 1.0])  # real marker: proper rotation
     assert np.linalg.det(T_mir[:3, :3]) > 0
-    uv_mir = cam.project(apply_T(geom.D @ T_mir, X))
+    uv_mir = cam.project(apply_T(geom.reflection_T @ T_mir, X))
     d = tmp_path_factory.mktemp("frames")
     bg = background()
     cv2.imwrite(str(d / "f0.png"), paste_marker(bg, uv_fwd))
@@ -67,8 +68,8 @@ def test_cli_camera_from_manifest(frames, tmp_path):
 
     d, truth = frames
     scene = load_scene("scenes/table1_indoor.toml")
-    cam, mount = scene.camera_model(), scene.camera_mount()
-    geom = scene.mirror_model().geometry(mount)
+    cam, mount = camera_model(scene), camera_mount(scene)
+    geom = mirror_model(scene).geometry(mount)
     man = {"format": "mirrorbench-dataset", "camera": cam.to_dict(), "scene": scene.to_dict(),
            "mirror_plane_cam": {"normal": geom.normal_cam.tolist(), "offset_m": geom.offset_m},
            "T_body_cam": mount.T_body_cam.tolist(),

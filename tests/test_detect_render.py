@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from mirrorbench.config.scene import load_scene
+from mirrorbench.markers import marker_model
 
 pytestmark = pytest.mark.render
 
@@ -37,7 +38,7 @@ def test_rendered_near_marker_subpixel_corners(view):
           if g["marker"] == "outer" and g["in_view"]]
     assert [g["view"] for g in gt] == [view]
     gt_px = np.asarray(gt[0]["corners_px"], float).reshape(4, 2)
-    dets = FusedDetector(camera, geom, marker=scene.marker_model()).detect(gray)
+    dets = FusedDetector(camera, geom, marker=marker_model(scene)).detect(gray)
     d = [x for x in dets if x.marker == "outer"]
     # Either stage may find it: at 64 spp OpenCV misses this mirror-view marker (18 px from the top
     # border) on some noise seeds and the fused detector's CRA stage then decodes it.
@@ -87,7 +88,7 @@ def table1_frames():
             T = scene.T_world_body()
             out[dist] = (linear_to_srgb8(r.render(T, spp=16, seed=k + 1)),
                          frame_ground_truth(scene, T, camera=r.camera))
-        out["rig"] = (r.camera, r.mirror_geometry, base.marker_model())
+        out["rig"] = (r.camera, r.mirror_geometry, marker_model(base))
     return out
 
 

@@ -19,7 +19,8 @@ import pytest
 
 from mirrorbench.config.scene import load_scene
 from mirrorbench.dataset.reader import load_dataset, verify_dataset
-from mirrorbench.dataset.writer import default_frame_poses, render_dataset, temporary_name
+from mirrorbench.atomic_io import temporary_name
+from mirrorbench.dataset.writer import default_frame_poses, render_dataset
 
 pytestmark = pytest.mark.render
 

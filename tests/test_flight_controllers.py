@@ -9,6 +9,7 @@ from mirrorbench.flight.controllers import (CascadeController, CascadeParams, Co
                                             PaperParams, ViewFootprints, _alignment_signs, final_height_m,
                                             make_controller)
 from mirrorbench.flight.perception import MarkerEstimate
+from mirrorbench.optics import camera_model, camera_mount, mirror_model
 
 
 def est(x, y=0.0, z=1.5, view="forward", t=0.0, centre=(240.0, 90.0)):
@@ -112,8 +113,8 @@ def test_pixel_alignment_signs_and_hysteresis():
     from pathlib import Path
 
     sc = load_scene(Path(__file__).resolve().parents[1] / "scenes" / "table1_indoor.toml")
-    cam, mount = sc.camera_model(), sc.camera_mount()
-    geom = sc.mirror_model().geometry(mount)
+    cam, mount = camera_model(sc), camera_mount(sc)
+    geom = mirror_model(sc).geometry(mount)
     # farther floor points appear lower in the mirror view (larger v); a point to the left has smaller u
     assert _alignment_signs(cam, geom, mount.T_body_cam) == (1, 1)
     c = PaperController(camera=cam, mirror_geometry=geom, T_body_cam=mount.T_body_cam)

@@ -11,6 +11,8 @@ from mirrorbench.config.scene import load_scene
 from mirrorbench.dataset.groundtruth import COLUMNS, frame_ground_truth
 from mirrorbench.optics.coverage import scene_coverage
 from mirrorbench.transforms import apply_T, inv_T, make_T, rot_x, rot_y
+from mirrorbench.markers import marker_model
+from mirrorbench.optics import camera_model, camera_mount, mirror_model
 
 
 @pytest.fixture(scope="module")
@@ -24,7 +26,7 @@ def rows(recs, marker, view):
 
 
 def world_corners(scene, T_world_marker, part):
-    return apply_T(T_world_marker, scene.marker_model().corners(part))
+    return apply_T(T_world_marker, marker_model(scene).corners(part))
 
 
 def project_cv(cam, T_cam_world, P_world):
@@ -47,8 +49,8 @@ def test_columns_and_forward_corners_match_opencv(scene, dist, lat, yaw):
     T_wb, T_wm = s.T_world_body(), s.T_world_marker()
     recs = frame_ground_truth(s, T_wb, T_wm)
     assert len(recs) == 4 and all(set(COLUMNS) <= set(r) for r in recs)
-    cam = s.camera_model()
-    T_cam_world = inv_T(T_wb @ s.camera_mount().T_body_cam)
+    cam = camera_model(s)
+    T_cam_world = inv_T(T_wb @ camera_mount(s).T_body_cam)
     for part in ("outer", "inner"):
         r = rows(recs, part, "forward")
         P = world_corners(s, T_wm, part)
@@ -68,9 +70,9 @@ def test_mirror_corners_are_the_reflected_object(scene, dist, lat, yaw):
     s = scene.with_overrides({"rig.distance_m": dist, "rig.lateral_m": lat, "marker.yaw_deg": yaw})
     T_wb, T_wm = s.T_world_body(), s.T_world_marker()
     recs = frame_ground_truth(s, T_wb, T_wm)
-    cam = s.camera_model()
-    T_wc = T_wb @ s.camera_mount().T_body_cam
-    g = s.mirror_model().geometry(s.camera_mount())
+    cam = camera_model(s)
+    T_wc = T_wb @ camera_mount(s).T_body_cam
+    g = mirror_model(s).geometry(camera_mount(s))
     a, b, c = apply_T(T_wc, g.corners_cam[:3])
     n = np.cross(b - a, c - a)
     n /= np.linalg.norm(n)
@@ -114,7 +116,7 @@ def test_visibility_follows_coverage(scene):
 def test_edge_margin_is_distance_to_the_split(scene):
     """The mirror edge sits on the optical axis, so the split is the row v = cy (to 0.05 px, see
     test_mirror); the margin is then min(v - cy) for the forward view and min(cy - v) above."""
-    cam = scene.camera_model()
+    cam = camera_model(scene)
     for d in (1.0, 3.0, 2.0):
         s = scene.with_overrides({"rig.distance_m": d})
         for r in frame_ground_truth(s, s.T_world_body()):
@@ -131,11 +133,11 @@ def test_virtual_camera_pose_sees_the_flipped_mirror_image(scene):
     """With no distortion, the real marker projected by the virtual camera is the mirror-view
     image flipped top-to-bottom about cy: v_virtual = 2 cy - v_mirror."""
     s = scene.with_overrides({"rig.distance_m": 1.0})
-    cam = dataclasses.replace(s.camera_model(), dist=(0, 0, 0, 0, 0))
+    cam = dataclasses.replace(camera_model(s), dist=(0, 0, 0, 0, 0))
     recs = frame_ground_truth(s, s.T_world_body(), camera=cam)
     for part in ("outer", "inner"):
         r = rows(recs, part, "mirror")
-        P = apply_T(r["T_vcam_marker"], s.marker_model().corners(part))
+        P = apply_T(r["T_vcam_marker"], marker_model(s).corners(part))
         uv = cam.project(P)
         assert np.allclose(uv[:, 0], r["corners_px"][:, 0], atol=1e-6)
         assert np.allclose(uv[:, 1], 2 * cam.cy - r["corners_px"][:, 1], atol=1e-6)
@@ -145,9 +147,9 @@ def test_virtual_camera_pose_sees_the_flipped_mirror_image(scene):
 
 
 def test_side_px_of_a_fronto_parallel_marker(scene):
-    cam = dataclasses.replace(scene.camera_model(), dist=(0, 0, 0, 0, 0), fy=scene.camera_model().fx)
+    cam = dataclasses.replace(camera_model(scene), dist=(0, 0, 0, 0, 0), fy=camera_model(scene).fx)
     T_wb = scene.T_world_body()
-    T_wc = T_wb @ scene.camera_mount().T_body_cam
+    T_wc = T_wb @ camera_mount(scene).T_body_cam
     for z in (1.5, 3.0):
         T_cam_marker = make_T(rot_x(np.pi), [0.0, 0.3, z])  # facing the camera, below the axis
         recs = frame_ground_truth(scene, T_wb, T_wc @ T_cam_marker, camera=cam)
@@ -192,5 +194,5 @@ def test_marker_seen_from_behind_is_not_in_view():
     r = fwd(away)
     assert not r["in_view"] and not r["corner_visible"].any()
     # The corners still project inside the image: only the facing test rejects them.
-    cam = toward.camera_model()
+    cam = camera_model(toward)
     assert ((r["corners_px"] >= 0) & (r["corners_px"] < [cam.width, cam.height])).all()

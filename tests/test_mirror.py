@@ -18,7 +18,7 @@ def setup():
 
 def test_reflection_is_involution_and_improper(setup):
     _, _, g = setup
-    D = g.D
+    D = g.reflection_T
     assert np.allclose(D @ D, np.eye(4))
     assert np.linalg.det(D[:3, :3]) == pytest.approx(-1.0)
     # Points on the plane are fixed.

@@ -11,6 +11,7 @@ from mirrorbench.config.scene import scene_from_dict
 from mirrorbench.sensor import BlurConfig
 from mirrorbench.sensor.motion import render_with_motion
 from mirrorbench.transforms import make_T
+from mirrorbench.optics import camera_model, camera_mount
 
 pytestmark = pytest.mark.render
 
@@ -28,9 +29,9 @@ def rig():
         "lighting": {"kind": "indoor", "ambient": 1.0, "panels": []},
         "render": {"spp": 128, "max_depth": 2},
     })
-    cam = s.camera_model()
+    cam = camera_model(s)
     T_wb = s.T_world_body()
-    T_wc = T_wb @ s.camera_mount().T_body_cam
+    T_wc = T_wb @ camera_mount(s).T_body_cam
     d = cam.pixel_rays(np.array([[cam.cx, cam.cy + ROW_OFFSET]]))[0]
     T_cam_plane = make_T(np.diag([1.0, -1.0, -1.0]), d * Z_M / d[2])  # faces the camera
     tex = np.zeros((64, 64), np.uint8)

@@ -12,6 +12,8 @@ import pytest
 from mirrorbench.config.scene import load_scene
 from mirrorbench.errors import InputError
 from mirrorbench.sensor.noise_budget import COLUMNS, REGIONS, bounding_box, noise_budget, region_masks
+from mirrorbench.markers import marker_model
+from mirrorbench.optics import camera_model, camera_mount, mirror_model
 
 ROOT = Path(__file__).resolve().parents[1]
 ROOM = ROOT / "scenes" / "table1_indoor.toml"
@@ -26,7 +28,7 @@ def _marker_polygons(scene, camera):
     rec = next(r for r in frame_ground_truth(scene, scene.T_world_body(), camera=camera)
                if r["marker"] == "outer" and r["view"] == "forward")
     assert rec["in_view"], "the marker must be in the forward view at 3 m"
-    half = scene.marker_model().texture_extent_m(scene.marker.px_per_inner_cell) / 2
+    half = marker_model(scene).texture_extent_m(scene.marker.px_per_inner_cell) / 2
     sheet = np.array([[-half, half, 0], [half, half, 0], [half, -half, 0], [-half, -half, 0]])
     return rec["corners_px"], camera.project(apply_T(rec["T_cam_marker"], sheet))
 
@@ -40,7 +42,7 @@ def _signed_px(polygon, mask):
 
 def test_regions_agree_with_the_ground_truth():
     scene = load_scene(ROOM, ["rig.distance_m=3.0"])
-    cam = scene.camera_model()
+    cam = camera_model(scene)
     masks = region_masks(scene, cam)
     assert set(masks) == set(REGIONS)
     quad, sheet = _marker_polygons(scene, cam)
@@ -56,7 +58,7 @@ def test_regions_agree_with_the_ground_truth():
     near = np.zeros_like(far)
     near[y0:y1, x0:x1] = far[y0:y1, x0:x1]  # only the pixels close to the sheet need the test
     assert (_signed_px(sheet, near) <= -0.5).all()
-    geom = scene.mirror_model().geometry(scene.camera_mount())
+    geom = mirror_model(scene).geometry(camera_mount(scene))
     mirror = geom.mirror_mask(cam)
     assert masks["mirror_view"].sum() > 5_000 and mirror[masks["mirror_view"]].all()
     assert not mirror[masks["lit_floor"]].any()  # at 3 m the marker's floor is in the forward view

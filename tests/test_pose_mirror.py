@@ -96,7 +96,7 @@ def test_paper_virtual_camera_is_the_reflected_camera():
     assert np.allclose(f.T_mc_mv[:3, :3], np.diag([-1.0, 1.0, -1.0]))
     assert np.allclose(f.T_mv_vcam, f.T_mc_cam)
     # Nominal mount: U is the reflected camera with its x axis reversed.
-    assert np.allclose(f.H_cam, np.diag([-1.0, 1.0, 1.0, 1.0]), atol=1e-12)
+    assert np.allclose(f.T_reflected_cam_vcam, np.diag([-1.0, 1.0, 1.0, 1.0]), atol=1e-12)
 
 
 def test_mirror_pose_with_noise_is_close():

@@ -2,10 +2,12 @@
 the object its defining module holds, is documented, and unknown names still raise."""
 
 import importlib
+import subprocess
+import sys
 
 import pytest
 
-LAZY = ("mirrorbench.bench", "mirrorbench.calib", "mirrorbench.flight")
+LAZY = ("mirrorbench.bench", "mirrorbench.calib", "mirrorbench.flight", "mirrorbench.render")
 
 
 @pytest.mark.parametrize("pkg", LAZY)
@@ -24,3 +26,11 @@ def test_public_names_resolve_to_their_definitions(pkg):
     # submodules still import through the lazy package
     sub = importlib.import_module(next(iter(mod._API.values())))
     assert sub.__name__.startswith(pkg + ".")
+
+
+def test_importing_the_render_api_loads_no_mitsuba():
+    # a fresh interpreter: the flat API is lazy, so the package import pulls in no Mitsuba/Dr.Jit
+    code = ("import sys, mirrorbench.render as r; assert 'Renderer' in dir(r); "
+            "print(sorted(m for m in sys.modules if m.split('.')[0] in ('mitsuba', 'drjit')))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]", out

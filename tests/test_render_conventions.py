@@ -12,8 +12,9 @@ import numpy as np
 import pytest
 
 from mirrorbench.config.scene import scene_from_dict
-from mirrorbench.render.sensor import MI_FROM_CV, T_world_cam_from_to_world, to_world_from_T_world_cam
+from mirrorbench.render.camera_plugin import T_MITSUBA_OPENCV, T_world_cam_from_to_world, to_world_from_T_world_cam
 from mirrorbench.transforms import apply_T, make_T, rot_x, rot_y, rot_z
+from mirrorbench.optics import camera_mount
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -70,7 +71,7 @@ def test_frame_conversion_is_one_flip():
         np.testing.assert_allclose(tw[:3, 0], -T[:3, 0])
         np.testing.assert_allclose(tw[:3, 1], -T[:3, 1])
         assert np.linalg.det(tw[:3, :3]) > 0
-    assert np.allclose(MI_FROM_CV @ MI_FROM_CV, np.eye(4))
+    assert np.allclose(T_MITSUBA_OPENCV @ T_MITSUBA_OPENCV, np.eye(4))
 
 
 @pytest.mark.render
@@ -81,7 +82,7 @@ def test_principal_point_and_orientation():
 
     sc = base_scene()
     T_body = sc.T_world_body()
-    T_world_cam = T_body @ sc.camera_mount().T_body_cam
+    T_world_cam = T_body @ camera_mount(sc).T_body_cam
     targets = {"axis": [0.0, 0.0, 1.0], "right": [0.25, 0.0, 1.0], "below": [0.0, 0.2, 1.0]}
     planes = [dot_plane(k, facing_camera(T_world_cam, p)) for k, p in targets.items()]
     r = Renderer(sc, textured_planes=planes)

@@ -16,6 +16,8 @@ import pytest
 from mirrorbench.config.scene import scene_from_dict
 from mirrorbench.optics.mirror import points_in_views
 from mirrorbench.transforms import apply_T, inv_T, make_T, rot_x, rot_y
+from mirrorbench.markers import marker_model
+from mirrorbench.optics import camera_model, camera_mount, mirror_model
 
 SQ_PX = 16          # texels per checker square
 NX, NY = 7, 5       # squares across / down (inner corners: 6 x 4)
@@ -56,7 +58,7 @@ def pose_cam(camera, geom, uv, rng_m, R_tilt, view):
     T_v = make_T(np.diag([1.0, -1.0, -1.0]) @ R_tilt, d * rng_m)  # faces the camera, y = image up
     if view == "forward":
         return T_v
-    return geom.D @ T_v @ F_Y  # the real object whose mirror image is T_v (up to a y flip)
+    return geom.reflection_T @ T_v @ F_Y  # the real object whose mirror image is T_v (up to a y flip)
 
 
 def signed_area(px):
@@ -94,12 +96,12 @@ def test_corners_match_ground_truth_in_both_views():
     from mirrorbench.render.renderer import Renderer
 
     sc = scene()
-    cam, mount = sc.camera_model(), sc.camera_mount()
-    geom = sc.mirror_model().geometry(mount)
+    cam, mount = camera_model(sc), camera_mount(sc)
+    geom = mirror_model(sc).geometry(mount)
     T_world_body = sc.T_world_body()
     T_world_cam = T_world_body @ mount.T_body_cam
     board_img, board_size, board_pts = checkerboard()
-    marker = sc.marker_model()
+    marker = marker_model(sc)
     planes = [{"name": f"b{i}", "image": board_img, "size_m": board_size, "T_world_plane": np.eye(4)}
               for i in range(2)]
     r = Renderer(sc, textured_planes=planes)

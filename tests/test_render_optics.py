@@ -13,6 +13,7 @@ from mirrorbench.config.scene import scene_from_dict
 from mirrorbench.errors import InputError
 from mirrorbench.optics.mirror import points_in_views
 from mirrorbench.transforms import apply_T, make_T, reflection_T
+from mirrorbench.optics import camera_model, camera_mount, mirror_model
 
 sys.path.insert(0, str(Path(__file__).parent))
 from test_render_groundtruth import pose_cam  # noqa: E402
@@ -44,7 +45,7 @@ def edge_profile(scene):
     from mirrorbench.render.renderer import Renderer
 
     T_body = scene.T_world_body()
-    lens = (T_body @ scene.camera_mount().T_body_cam)[:3, 3]
+    lens = (T_body @ camera_mount(scene).T_body_cam)[:3, 3]
     sheet = {"name": "w", "image": np.full((4, 4), 255, np.uint8), "size_m": (2.0, 2.0),
              "T_world_plane": make_T(np.eye(3), [lens[0] + 0.8, lens[1], 0.001])}
     r = Renderer(scene, textured_planes=[sheet])
@@ -53,7 +54,7 @@ def edge_profile(scene):
     cam = r.camera
     c = int(round(cam.cx))
     prof = img[:, c - 8:c + 9, 1].mean(axis=1).astype(float)
-    geom = scene.mirror_model().geometry(scene.camera_mount())
+    geom = mirror_model(scene).geometry(camera_mount(scene))
     split = float(geom.split_rows(cam)[c])
     top, bottom = np.median(prof[:int(split) - 30]), np.median(prof[int(split) + 30:])
     assert top > 0.3 and bottom < 0.02  # white sheet above, black floor below
@@ -92,9 +93,9 @@ def test_glass_mirror_shows_a_ghost_from_its_front_face():
     rows = {}
     for surface in ("aluminium", "glass"):
         sc = dark_scene({"aperture_radius_m": 0.0}, {"surface": surface, "glass_thickness_m": t, "glass_ior": ior})
-        cam, geom = sc.camera_model(), sc.mirror_model().geometry(sc.camera_mount())
+        cam, geom = camera_model(sc), mirror_model(sc).geometry(camera_mount(sc))
         T_body = sc.T_world_body()
-        T_world_cam = T_body @ sc.camera_mount().T_body_cam
+        T_world_cam = T_body @ camera_mount(sc).T_body_cam
         T_cam_plate = pose_cam(cam, geom, (480, 120), 0.8, np.eye(3), "mirror")
         r = Renderer(sc, textured_planes=[{"name": "d", "image": bar, "size_m": (0.09, 0.09),
                                            "T_world_plane": T_world_cam @ T_cam_plate}])

@@ -5,6 +5,7 @@ import pytest
 
 from mirrorbench.config.scene import load_scene, scene_from_dict
 from mirrorbench.errors import InputError
+from mirrorbench.optics import camera_model, camera_mount, mirror_model
 
 
 def _spec(scene):
@@ -12,8 +13,8 @@ def _spec(scene):
     from mirrorbench.render.variant import choose_variant
 
     choose_variant()
-    cam = scene.camera_model()
-    geom = scene.mirror_model().geometry(scene.camera_mount())
+    cam = camera_model(scene)
+    geom = mirror_model(scene).geometry(camera_mount(scene))
     sd = {"type": "perspective"}
     return scene_builder.build_scene_dict(scene, cam, geom, np.eye(4), scene.T_world_marker(), sd)
 

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from mirrorbench.config import load_scene
-from mirrorbench.sensor import render_realistic_dataset
+from mirrorbench.dataset import render_realistic_dataset
 
 pytestmark = pytest.mark.render
 

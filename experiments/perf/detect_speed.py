@@ -43,6 +43,8 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+from mirrorbench.markers import marker_model
+from mirrorbench.optics import camera_model, camera_mount, mirror_model
 
 ROOT = Path(__file__).resolve().parents[2]
 NEAR_M = (0.7, 0.9, 1.1)
@@ -173,7 +175,7 @@ def speed(args) -> int:
 
     frames, exp = table1_frames(progress=not args.quiet, frames=args.frames)
     scene = exp.base_scene()
-    cam, geom, marker = scene.camera_model(), scene.mirror_model().geometry(scene.camera_mount()), scene.marker_model()
+    cam, geom, marker = camera_model(scene), mirror_model(scene).geometry(camera_mount(scene)), marker_model(scene)
     pair = PlainPair(cam, geom, marker)
     fused = FusedDetector(cam, geom, marker=marker)
     fused2 = FusedDetector(cam, geom, marker=marker, threads=1, complete_nested=False, roi_margin=0.5,
@@ -319,7 +321,7 @@ def rendered_corner_errors(distances=(0.7, 1.0, 2.8, 3.2, 3.6, 4.2), spp: int = 
         gt = [g for g in frame_ground_truth(scene, T_wb, camera=cam) if g["marker"] == "outer" and g["in_view"]]
         row = []
         for ap in (ArucoParams(edge_refine=False), ArucoParams()):
-            dets = [d for d in FusedDetector(cam, geom, aruco_params=ap, marker=scene.marker_model()).detect(gray)
+            dets = [d for d in FusedDetector(cam, geom, aruco_params=ap, marker=marker_model(scene)).detect(gray)
                     if d.marker == "outer"]
             if not gt or not dets:
                 row.append((float("nan"), float("nan")))

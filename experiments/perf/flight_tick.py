@@ -19,6 +19,8 @@ import time
 from pathlib import Path
 
 import numpy as np
+from mirrorbench.markers import marker_model
+from mirrorbench.optics import camera_mount
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -46,8 +48,8 @@ def main():
     poses = []
     for d in np.linspace(2.7, 0.9, args.frames):
         s = scene.with_overrides({"rig.distance_m": float(d), "rig.lateral_m": 0.1})
-        poses.append(s.T_world_body(s.camera_mount().T_body_cam))
-    perc = Perception(renderer.camera, renderer.mirror_geometry, scene.marker_model(), renderer.T_body_cam)
+        poses.append(s.T_world_body(camera_mount(s).T_body_cam))
+    perc = Perception(renderer.camera, renderer.mirror_geometry, marker_model(scene), renderer.T_body_cam)
     stats = {k: {"render": [], "pipeline": [], "perception": [], "render_cpu": [], "found": 0} for k in variants}
     loops[next(iter(loops))].capture(poses[0], 0)  # kernels compiled before timing
     for r in range(args.rounds):
@@ -57,7 +59,7 @@ def main():
                 idx = r * 1000 + i
                 t0, c0 = time.perf_counter(), time.process_time()
                 if loop.cfg.blur:
-                    from mirrorbench.sensor.config import BlurConfig
+                    from mirrorbench.config.sensor import BlurConfig
                     from mirrorbench.sensor.motion import render_with_motion
 
                     blur = BlurConfig(enabled=True, subframes=loop.cfg.blur_subframes, velocity_mps=[0.3, 0, 0],

@@ -66,7 +66,7 @@ for v in variants:
             def patched(scene, orig=orig):
                 d = orig(scene); d["bsdf"]["sample_visible"] = False; return d
             sb._floor = patched
-        import mirrorbench.render.sensor as sm
+        import mirrorbench.render.camera_plugin as sm
         osd = sm.sensor_dict
         if "it" in opts:
             sm.sensor_dict = lambda *a, _n=int(opts["it"]), **k: osd(*a, iterations=_n, **k)

@@ -2,7 +2,7 @@
 ``irradiancemeter``, a 2 x 2 cm patch 1 mm above the floor) on a grid over the Table 1 floor, and
 the shadow-to-lit ratio of the realism study's shadow board at the marker.
 
-Prints E (lx: one render unit of irradiance per channel = 729 lx, mirrorbench.sensor.config) per
+Prints E (lx: one render unit of irradiance per channel = 729 lx, mirrorbench.config.sensor) per
 grid point, the average, minimum and uniformity U0 = E_min / E_avg over the task area (the floor
 from the drone's farthest position to the marker), the lumen-method estimate, and the shadow
 ratio at points across the board's shadow, for the room (scenes/table1_indoor.toml) and the open
@@ -21,6 +21,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from mirrorbench.optics import camera_model, camera_mount, mirror_model
 
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
@@ -34,11 +35,11 @@ def meters_scene(scene, points, max_depth):
     import mitsuba as mi
 
     from mirrorbench.render import scene_builder
-    from mirrorbench.render.sensor import perspective_sensor_dict
+    from mirrorbench.render.camera_plugin import perspective_sensor_dict
 
-    cam = scene.camera_model().scaled(0.05)
-    geom = scene.mirror_model().geometry(scene.camera_mount())
-    T_wc = scene.T_world_body() @ scene.camera_mount().T_body_cam
+    cam = camera_model(scene).scaled(0.05)
+    geom = mirror_model(scene).geometry(camera_mount(scene))
+    T_wc = scene.T_world_body() @ camera_mount(scene).T_body_cam
     spec = scene_builder.build_scene_dict(scene, cam, geom, T_wc, scene.T_world_marker(),
                                           perspective_sensor_dict(cam, T_wc))
     d = spec.mi_dict
@@ -61,7 +62,7 @@ def illuminance_lx(scene, points, spp, max_depth):
     """Irradiance (lx) at floor points (x, y) of ``scene``; Mitsuba orders sensors by name here."""
     import mitsuba as mi
 
-    from mirrorbench.sensor.config import LUMINANCE_PER_UNIT_CD_M2
+    from mirrorbench.config.sensor import LUMINANCE_PER_UNIT_CD_M2
 
     s = meters_scene(scene, points, max_depth)
     # The sensors' order is Mitsuba's: find each meter's point from its shape's position.
@@ -77,7 +78,7 @@ def illuminance_lx(scene, points, spp, max_depth):
 
 def lumen_method_lx(scene, utilisation=0.5):
     """The lumen method's average floor illuminance N Phi UF / A (Phi from each panel's radiance)."""
-    from mirrorbench.sensor.config import LUMINANCE_PER_UNIT_CD_M2
+    from mirrorbench.config.sensor import LUMINANCE_PER_UNIT_CD_M2
 
     flux = sum(np.pi * p.radiance * LUMINANCE_PER_UNIT_CD_M2 * p.size_m[0] * p.size_m[1] for p in scene.lighting.panels)
     area = scene.room.size_m[0] * scene.room.size_m[1]

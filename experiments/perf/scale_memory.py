@@ -20,6 +20,7 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+from mirrorbench.optics import camera_model
 
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
@@ -60,7 +61,7 @@ def main(argv=None) -> int:
         with dist.ClusterSession(a.workers) as s:
             plan = writer.plan_dataset(scene, tmp / "ds", a.frames)
             summ = dist.run_jobs(s, [dist.Job(plan=plan)], progress=False)
-        cam = scene.camera_model()
+        cam = camera_model(scene)
         print(f"{a.frames} frames {cam.width}x{cam.height} {a.spp} spp on {a.workers} workers in {summ.wall_s:.1f} s, "
               f"{summ.tasks} tasks ({dist.batch_size(a.frames, a.workers)} frames each), {summ.retried} retried")
         by_pid: dict = {}

@@ -32,6 +32,8 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from mirrorbench.markers import marker_model
+from mirrorbench.optics import camera_model
 
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
@@ -75,7 +77,7 @@ def main(argv=None) -> int:
     real = scene.with_overrides({"sensor.enabled": True, "video.codec": "h264"})
     tmp = Path(tempfile.mkdtemp(prefix="mb_scale_"))
     print(f"machine: {os.cpu_count()} CPUs; {_load()}")
-    cam = scene.camera_model()
+    cam = camera_model(scene)
     print(f"scene {scene.name} {cam.width}x{cam.height}, {a.spp} spp, {a.frames} frames per side x {a.blocks} "
           f"blocks; workers compared: 1 process vs {ns}")
     sessions, renderer = {}, None
@@ -128,7 +130,7 @@ def main(argv=None) -> int:
         from mirrorbench.bench.runner import evaluation_models, make_detector
 
         camm, geom, _ = evaluation_models(scene, EvaluateConfig())
-        det = make_detector("opencv+cra", camm, geom, scene.marker_model())
+        det = make_detector("opencv+cra", camm, geom, marker_model(scene))
         imgs = [cv2.imread(str(p), cv2.IMREAD_GRAYSCALE) for p in sorted((tmp / "p0" / "images").glob("*.png"))]
         t0, c0 = time.perf_counter(), time.process_time()
         for im in imgs:

@@ -8,6 +8,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from mirrorbench.markers import marker_model
+from mirrorbench.optics import camera_model, camera_mount, mirror_model
 
 #: A variant has dropped off at the first distance whose rate is < this fraction of its best.
 DROP_THRESHOLD = 0.5
@@ -30,7 +32,7 @@ def table1_geometry_search(scene, distances_m, pitches, tilts, heights):
         from mirrorbench.optics.coverage import marker_boundary_cam
     except ImportError:  # fall back to the corners alone
         marker_boundary_cam = None
-    cam = scene.camera_model()
+    cam = camera_model(scene)
     side = scene.marker.side_m
     rows = []
     for h in heights:
@@ -38,8 +40,8 @@ def table1_geometry_search(scene, distances_m, pitches, tilts, heights):
             for t in tilts:
                 sc = scene.with_overrides({"mount.pitch_deg": float(p), "mirror.tilt_deg": float(t),
                                            "rig.height_m": float(h), "rig.distance_m": 0.0})
-                mount = sc.camera_mount()
-                geom = sc.mirror_model().geometry(mount)
+                mount = camera_mount(sc)
+                geom = mirror_model(sc).geometry(mount)
                 T_world_marker = sc.T_world_marker()
                 T_world_cam0 = sc.T_world_body(mount.T_body_cam) @ mount.T_body_cam
                 yaw = math.radians(sc.rig.yaw_deg)
@@ -54,7 +56,7 @@ def table1_geometry_search(scene, distances_m, pitches, tilts, heights):
                         P = marker_boundary_cam(T_cam_marker, side, 8)
                     else:
                         from mirrorbench.transforms import apply_T
-                        P = apply_T(T_cam_marker, scene.marker_model().corners("outer"))
+                        P = apply_T(T_cam_marker, marker_model(scene).corners("outer"))
                     with np.errstate(invalid="ignore", divide="ignore"):
                         v = points_in_views(cam, geom, P)
                     f, m = bool(v["forward"]["visible"].all()), bool(v["mirror"]["visible"].all())

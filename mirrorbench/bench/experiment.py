@@ -31,7 +31,6 @@ scene (metres, degrees). Loading validates every field before anything renders.
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import itertools
 import json
 import math
@@ -323,8 +322,3 @@ def point_scene(base: Scene, point: dict, source: str = "<sweep>", variants: dic
             raise ConfigError(source, f"sweep.{k}", point[k], "a dotted path into the scene config")
     return scene_from_dict(apply_overrides(d, point), base.source)
 
-
-def config_hash(obj) -> str:
-    """Stable short hash of a JSON-serialisable object (dataset cache key)."""
-    blob = json.dumps(obj, sort_keys=True, default=str).encode()
-    return hashlib.sha256(blob).hexdigest()[:16]

@@ -25,6 +25,8 @@ import numpy as np
 
 from mirrorbench.dataset.sources import RendererCache
 from mirrorbench.errors import InputError
+from mirrorbench.markers import marker_model
+from mirrorbench.optics import camera_mount, mirror_model
 
 #: Window margin around the printed sheet, pixels (see the module docstring).
 DEFAULT_MARGIN_PX = 16
@@ -79,9 +81,9 @@ class ReferenceCropRenderer:
         self._r = renderer
         self.reference_spp = int(reference_spp)
         self.margin_px = float(margin_px)
-        self.geometry = scene.mirror_model().geometry(scene.camera_mount())
-        self.T_body_cam = scene.camera_mount().T_body_cam
-        self.sheet_side_m = scene.marker_model().sheet_side_m
+        self.geometry = mirror_model(scene).geometry(camera_mount(scene))
+        self.T_body_cam = camera_mount(scene).T_body_cam
+        self.sheet_side_m = marker_model(scene).sheet_side_m
         self.T_world_marker_default = scene.T_world_marker()
         self.windows = []
 

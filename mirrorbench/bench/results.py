@@ -8,6 +8,7 @@ from pathlib import Path
 
 from mirrorbench.bench import scoring
 from mirrorbench.errors import InputError
+from mirrorbench.optics import camera_model
 
 
 def load_results(out_dir):
@@ -65,4 +66,4 @@ def camera_of(info):
 
     if info.get("camera_model"):
         return CameraModel.from_dict(info["camera_model"]), True
-    return scene_from_info(info).camera_model(), False
+    return camera_model(scene_from_info(info)), False

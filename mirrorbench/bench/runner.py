@@ -38,14 +38,17 @@ from pathlib import Path
 import numpy as np
 
 from mirrorbench import __version__
-from mirrorbench.atomic_io import atomic_write, atomic_write_text
+from mirrorbench.atomic_io import atomic_write, atomic_write_bytes, atomic_write_text
 from mirrorbench.bench import scoring
-from mirrorbench.bench.experiment import CLEAN_OVERRIDES, Experiment, config_hash, point_scene
+from mirrorbench.bench.experiment import CLEAN_OVERRIDES, Experiment, point_scene
 # the rendering-code hash (and DATASET_CODE, re-exported) live in dataset/ so that the calibration
 # study, before bench in the stage order, records it too
 from mirrorbench.dataset.provenance import DATASET_CODE, dataset_code_hash  # noqa: F401
+from mirrorbench.dataset.writer import config_hash
 from mirrorbench.dataset.sources import RendererCache, effects_enabled, render_signature  # noqa: F401
 from mirrorbench.errors import InputError, MirrorbenchError
+from mirrorbench.markers import marker_model
+from mirrorbench.optics import camera_model, camera_mount, mirror_model
 
 FRAME_COLUMNS = (
     "point", "frame", "detector", "marker", "marker_id", "view", "in_view", "side_px", "distance_m",
@@ -65,9 +68,9 @@ POSE_COLUMNS = ("point", "frame", "detector", "marker", "view", "distance_m", "s
 def evaluation_models(scene, evaluate):
     """(camera, mirror geometry, T_body_cam) the EVALUATOR uses: the scene's true models, perturbed
     by ``evaluate`` (an :class:`EvaluateConfig`) in calibration-mismatch mode."""
-    cam = scene.camera_model()
-    mount = scene.camera_mount()
-    mirror = scene.mirror_model()
+    cam = camera_model(scene)
+    mount = camera_mount(scene)
+    mirror = mirror_model(scene)
     if not evaluate.is_exact:
         fy_rel = evaluate.fy_rel if evaluate.fy_rel else evaluate.fx_rel
         cam = dataclasses.replace(
@@ -136,7 +139,7 @@ def _cra_of(det):
 def dataset_key(scene, frames: int, spp: int, seed: int) -> str:
     """Cache key of a dataset's CONFIG (scene at the point, frames, spp, seed, version)."""
     return config_hash({"scene": scene.to_dict(), "frames": frames, "spp": spp, "seed": seed,
-                        "mirrorbench": __version__})
+                        "mirrorbench": __version__}, 16)
 
 
 #: Moved to :mod:`mirrorbench.dataset.sources` (the distributed path needs them below bench);
@@ -149,7 +152,7 @@ def point_key(scene, frames: int, spp: int, seed: int, reference: tuple | None =
     paired reference dataset (its marker windows are rendered at the reference spp)."""
     key = dataset_key(scene, frames, spp, seed)
     if reference:
-        key = config_hash({"dataset": key, "reference_spp": int(reference[0]), "margin_px": float(reference[1])})
+        key = config_hash({"dataset": key, "reference_spp": int(reference[0]), "margin_px": float(reference[1])}, 16)
     return key
 
 
@@ -172,8 +175,6 @@ def dataset_dir(scene, cache_dir: Path, frames: int, spp: int, seed: int, reuse_
 
 def mark_complete(d: Path, scene, frames: int, spp: int, seed: int, reference: tuple | None = None) -> None:
     """The cache's completion mark (written by the client only, atomically)."""
-    from mirrorbench.dataset.writer import atomic_write_bytes
-
     atomic_write_bytes(Path(d) / ".complete",
                        f"{point_key(scene, frames, spp, seed, reference)} {dataset_code_hash()[:8]}\n".encode())
 
@@ -185,7 +186,7 @@ def ensure_dataset(scene, cache_dir: Path, frames: int, spp: int, seed: int, poo
     ``reuse_stale`` also accepts one rendered by older source (same config).
 
     A scene that enables the sensor/ISP, the video link or motion blur (:func:`effects_enabled`)
-    renders through :func:`mirrorbench.sensor.pipeline.render_realistic_dataset` (frames of one
+    renders through :func:`mirrorbench.dataset.realistic.render_realistic_dataset` (frames of one
     point form a sequence: auto-exposure lag, H.264 GOP); the key holds the whole scene, its
     ``sensor``/``video`` sections included, so every effect setting has its own dataset and a
     scene with all of them off shares the clean one (the pipeline then gives the same bytes).
@@ -204,7 +205,7 @@ def ensure_dataset(scene, cache_dir: Path, frames: int, spp: int, seed: int, poo
 
         renderer = ReferenceCropRenderer(renderer or Renderer(scene), scene, *reference)
     if effects_enabled(scene):
-        from mirrorbench.sensor.pipeline import render_realistic_dataset
+        from mirrorbench.dataset.realistic import render_realistic_dataset
 
         def render(**kw):
             # stateful along the sequence (AE, GOP): always render the whole sequence afresh
@@ -235,7 +236,7 @@ def _evaluate_point(exp, pi: int, sc, ds: Path, gt, frame_rows: list, det_rows: 
     ``gt``) and append its rows to the three tables; ``on_frame()`` after each frame."""
     primary = exp.solvers[0]
     cam, geom, T_body_cam = evaluation_models(sc, exp.evaluate)
-    marker = sc.marker_model()
+    marker = marker_model(sc)
     detectors = {name: make_detector(name, cam, geom, marker) for name in exp.detectors}
     for fi, g_frame in gt.groupby("frame", sort=True):
         gt_rows = g_frame.to_dict("records")
@@ -415,7 +416,7 @@ def run_experiment(exp: Experiment, out_dir, quick: bool = False, cache_dir=None
         "scene": base.to_dict(), "scene_file": str(exp.scene_path()),
         # the camera the base scene resolved to (preset values included): reports read this, not
         # the preset of whatever code rebuilds them
-        "camera_model": base.camera_model().to_dict(),
+        "camera_model": camera_model(base).to_dict(),
         "timing_s": {"render": t_render, "evaluate": t_eval},
         "machine": {"platform": platform.platform(), "processor": platform.processor(),
                     "cpu_count": os.cpu_count(), "python": platform.python_version()},
@@ -423,7 +424,7 @@ def run_experiment(exp: Experiment, out_dir, quick: bool = False, cache_dir=None
         **({"cluster": cluster_info} if cluster_info is not None else {}),
         "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }
-    _atomic_text(json.dumps(info, indent=2, default=_json_default), out / "run.json")
+    atomic_write_text(out / "run.json", json.dumps(info, indent=2, default=_json_default))
     return out
 
 
@@ -553,9 +554,6 @@ def _with_point_cols(df, point_df):
 def _atomic_parquet(df, path: Path):
     atomic_write(path, lambda p: df.to_parquet(p, index=False))
 
-
-def _atomic_text(text: str, path: Path):
-    atomic_write_text(path, text)
 
 
 def _json_default(o):

@@ -43,7 +43,7 @@ class MirrorPlane:
     n_points: int = 0
 
     @property
-    def D(self) -> np.ndarray:
+    def reflection_T(self) -> np.ndarray:
         """4x4 reflection in this plane (camera frame)."""
         return reflection_T(self.normal_cam, self.offset_m)
 

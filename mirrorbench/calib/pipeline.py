@@ -162,7 +162,7 @@ def load_mirror_observations(folder) -> dict:
     for v in c["views"]:
         f = d / v["file"]
         P = apply_T(inv_T(np.asarray(v["T_world_body"], float) @ T_bc) @ T_wboard, board.corners())
-        pred = camera.project(apply_T(g_nom.D, P))
+        pred = camera.project(apply_T(g_nom.reflection_T, P))
         corners = detect_corners(_read_image(f), board, mask=mask, predicted_px=pred)
         if corners is None:
             raise InputError(f"{f}: checkerboard {board.cols}x{board.rows} not found in the top view")

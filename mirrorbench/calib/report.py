@@ -40,7 +40,7 @@ from mirrorbench.transforms import apply_T, reflection_T, rotation_angle
 class HandEyeStudy:
     scale: float = spec(0.25, lo=0.05, hi=1.0)
     spp: int = spec(16, lo=1, hi=4096)
-    seeds: list = spec([0, 1, 2], lo=0, hi=2**31 - 1)
+    seeds: list[int] = spec([0, 1, 2], lo=0, hi=2**31 - 1)
     true_pitch_deg: float = spec(10.7, lo=-45.0, hi=45.0)
     true_roll_deg: float = spec(0.5, lo=-45.0, hi=45.0)
     noise_deg: list = spec([0.0, 0.1, 0.3, 0.5, 1.0], lo=0.0, hi=10.0)
@@ -49,17 +49,17 @@ class HandEyeStudy:
     default_drift_deg_per_min: float = spec(2.0, lo=0.0, hi=60.0)
     orders: str = spec("1-2-1-3-1, 1-2-1-3-1-4, 1-2-1-3-1-4-5-4, 1-2-1-3-1-4-5-4-6-4",
                        doc="comma-separated pose orders, poses 1..6 joined by '-'")
-    repeats: list = spec([1, 2, 3], lo=1, hi=20)
+    repeats: list[int] = spec([1, 2, 3], lo=1, hi=20)
 
 
 @dataclass(frozen=True)
 class MirrorStudy:
     scale: float = spec(0.5, lo=0.1, hi=1.0)
     spp: int = spec(16, lo=1, hi=4096)
-    seeds: list = spec([0, 1, 2], lo=0, hi=2**31 - 1)
+    seeds: list[int] = spec([0, 1, 2], lo=0, hi=2**31 - 1)
     tilt_true_deg: float = spec(31.5, lo=10.0, hi=60.0)
     tilt_nominal_deg: float = spec(30.0, lo=10.0, hi=60.0)
-    views: list = spec([1, 2, 3, 4, 6, 8], lo=1, hi=8)
+    views: list[int] = spec([1, 2, 3, 4, 6, 8], lo=1, hi=8)
 
 
 @dataclass(frozen=True)
@@ -90,12 +90,7 @@ def _save(fig, out: Path, name: str, files: list) -> None:
 def load_experiment(path) -> CalibrationExperiment:
     exp = build(CalibrationExperiment, read_toml(path), str(path))
     parse_orders(exp.handeye.orders, str(path))
-    # the schema loads every list as floats; seeds and counts are integers (numpy seeds take ints only)
-    he = dataclasses.replace(exp.handeye, seeds=[int(v) for v in exp.handeye.seeds],
-                             repeats=[int(v) for v in exp.handeye.repeats])
-    mi = dataclasses.replace(exp.mirror, seeds=[int(v) for v in exp.mirror.seeds],
-                             views=[int(v) for v in exp.mirror.views])
-    return dataclasses.replace(exp, handeye=he, mirror=mi)
+    return exp
 
 
 def parse_orders(text: str, source: str = "<config>") -> list[tuple]:
@@ -257,10 +252,10 @@ def mirror_studies(st: MirrorStudy, log=print) -> dict:
             T_v, _ = board_pose(uv, board, cam, mirrored=True)
             c_true = P.mean(axis=0)
             prop.append({"seed": s, "view": f, "range_m": float(np.linalg.norm(c_true)),
-                         "err_nominal_measured_cm": 100 * float(np.linalg.norm(apply_T(g_nom.D, T_v[:3, 3]) - c_true)),
-                         "err_nominal_predicted_cm": 100 * float(top_view_error_m(g_true.D, g_nom.D, c_true[None])[0]),
-                         "err_calibrated_cm": 100 * float(np.linalg.norm(apply_T(full.D, T_v[:3, 3]) - c_true)),
-                         "err_true_mirror_cm": 100 * float(np.linalg.norm(apply_T(g_true.D, T_v[:3, 3]) - c_true))})
+                         "err_nominal_measured_cm": 100 * float(np.linalg.norm(apply_T(g_nom.reflection_T, T_v[:3, 3]) - c_true)),
+                         "err_nominal_predicted_cm": 100 * float(top_view_error_m(g_true.reflection_T, g_nom.reflection_T, c_true[None])[0]),
+                         "err_calibrated_cm": 100 * float(np.linalg.norm(apply_T(full.reflection_T, T_v[:3, 3]) - c_true)),
+                         "err_true_mirror_cm": 100 * float(np.linalg.norm(apply_T(g_true.reflection_T, T_v[:3, 3]) - c_true))})
         log(f"  mirror: seed {s} done")
     return {"views": pd.DataFrame(rows), "renders": pd.DataFrame(prop)}
 
@@ -278,7 +273,7 @@ def propagation_table(st: PropagationStudy, tilt_nominal_deg: float = 30.0) -> p
         g1 = MirrorModel(tilt_deg=tilt_nominal_deg + e).geometry(mount)
         for r in st.ranges_m:
             P = c + r * d_ref
-            err = top_view_error_m(g1.D, g0.D, P[None])[0]
+            err = top_view_error_m(g1.reflection_T, g0.reflection_T, P[None])[0]
             rows.append({"tilt_err_deg": e, "range_m": r, "err_cm": 100 * err,
                          "err_per_deg_cm": 100 * err / e, "two_e_r_cm": 100 * 2 * math.radians(e) * r})
     return pd.DataFrame(rows)

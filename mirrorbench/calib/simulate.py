@@ -38,6 +38,7 @@ from mirrorbench.config.scene import load_scene
 from mirrorbench.errors import InputError
 from mirrorbench.optics.mirror import MirrorModel, points_in_views
 from mirrorbench.transforms import apply_T, inv_T, make_T
+from mirrorbench.optics import camera_model, camera_mount, mirror_model
 
 DEFAULT_SCENE = Path(__file__).resolve().parents[2] / "scenes" / "table1_indoor.toml"
 #: Under the floor, out of sight (the scene's landing marker is not wanted here); the rig keeps
@@ -72,7 +73,7 @@ def write_handeye_session(out_dir, cfg: SequenceConfig = SequenceConfig(), seed:
                                     f"mount.pitch_deg={m.pitch_deg}", f"mount.roll_deg={m.roll_deg}",
                                     f"mount.yaw_deg={m.yaw_deg}",
                                     "mount.lens_position_m=[%r, %r, %r]" % tuple(float(x) for x in m.lens_position_m)])
-    if not np.allclose(scene.camera_mount().T_body_cam, seq.T_body_cam_true):
+    if not np.allclose(camera_mount(scene).T_body_cam, seq.T_body_cam_true):
         raise InputError("hand-eye simulation: scene mount and sequence mount disagree")
     b = cfg.board
     planes = [{"name": "board", "image": b.image(px_per_square), "size_m": b.size_m, "T_world_plane": seq.T_world_board}]
@@ -148,10 +149,10 @@ def write_mirror_session(out_dir, cfg: MirrorSessionConfig = MirrorSessionConfig
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     scene = load_scene(scene_path, [f"camera.scale={scale}", f"mirror.tilt_deg={cfg.tilt_true_deg}", MARKER_AWAY])
-    camera = scene.camera_model()
-    mount = scene.camera_mount()
+    camera = camera_model(scene)
+    mount = camera_mount(scene)
     T_bc = mount.T_body_cam
-    mir_true = scene.mirror_model()
+    mir_true = mirror_model(scene)
     mir_nom = dataclasses.replace(mir_true, tilt_deg=cfg.tilt_nominal_deg)
     g_true, g_nom = mir_true.geometry(mount), mir_nom.geometry(mount)
     b = cfg.board

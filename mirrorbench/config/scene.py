@@ -15,11 +15,9 @@ import numpy as np
 
 from mirrorbench.config.schema import apply_overrides, build, read_toml, spec, to_dict
 from mirrorbench.errors import ConfigError
-from mirrorbench.markers import NestedMarker
-from mirrorbench.optics.camera import CameraModel
-from mirrorbench.optics.mirror import CameraMount, MirrorModel
-from mirrorbench.sensor.config import SensorConfig, VideoConfig
-from mirrorbench.transforms import R_WORLD_BODY_LEVEL, make_T, rot_x, rot_y, rot_z  # noqa: F401
+from mirrorbench.config.marker_facts import AUTHORS_QUIET_ZONE_CELLS
+from mirrorbench.config.sensor import SensorConfig, VideoConfig
+from mirrorbench.transforms import R_WORLD_BODY_LEVEL, T_body_cam_mounted, make_T, rot_x, rot_y, rot_z
 
 
 @dataclass(frozen=True)
@@ -67,15 +65,11 @@ class MarkerConfig:
     side_m: float = spec(0.25, lo=0.01, hi=10.0, doc="outer black square side")
     outer_id: int = spec(35, lo=0, hi=49)
     inner_id: int | None = spec(18, lo=0, hi=49)
-    quiet_zone_cells: float = spec(NestedMarker.quiet_zone_cells, lo=0.0, hi=5.0)
+    quiet_zone_cells: float = spec(AUTHORS_QUIET_ZONE_CELLS, lo=0.0, hi=5.0)
     position_m: list = spec([0.0, 0.0, 0.0], length=3, lo=-100.0, hi=100.0, doc="centre, world")
     yaw_deg: float = spec(0.0, lo=-180.0, hi=180.0, doc="rotation about the world z axis")
     tilt_deg: float = spec(0.0, lo=0.0, hi=90.0, doc="0 = flat on the floor, 90 = upright facing -x")
     px_per_inner_cell: int = spec(8, lo=1, hi=64, doc="texture resolution")
-
-    def model(self) -> NestedMarker:
-        return NestedMarker(side_m=self.side_m, outer_id=self.outer_id, inner_id=self.inner_id,
-                            quiet_zone_cells=self.quiet_zone_cells)
 
 
 @dataclass(frozen=True)
@@ -179,35 +173,8 @@ class Scene:
     video: VideoConfig = field(default_factory=VideoConfig)
     source: str = field(default="<dict>", compare=False, metadata={"internal": True})
 
-    # ----------------------------------------------------------------- models
-    def camera_model(self) -> CameraModel:
-        c = self.camera
-        cam = CameraModel.from_yaml(self._resolve(c.calibration)) if c.calibration else CameraModel.tello()
-        over = {}
-        if c.aperture_radius_m is not None:
-            over["aperture_radius_m"] = c.aperture_radius_m
-        if c.focus_distance_m is not None:
-            over["focus_distance_m"] = c.focus_distance_m
-        if not c.calibration and not over:
-            pass
-        elif over:
-            cam = dataclasses.replace(cam, **over)
-        return cam.scaled(c.scale) if c.scale != 1.0 else cam
-
-    def camera_mount(self) -> CameraMount:
-        m = self.mount
-        return CameraMount(lens_position_m=tuple(m.lens_position_m), pitch_deg=m.pitch_deg,
-                           roll_deg=m.roll_deg, yaw_deg=m.yaw_deg)
-
-    def mirror_model(self) -> MirrorModel:
-        m = self.mirror
-        return MirrorModel(tilt_deg=m.tilt_deg, edge_distance_m=m.edge_distance_m,
-                           edge_height_m=m.edge_height_m, length_m=m.length_m, width_m=m.width_m,
-                           surface=m.surface, glass_thickness_m=m.glass_thickness_m,
-                           glass_ior=m.glass_ior, enabled=m.enabled)
-
-    def marker_model(self) -> NestedMarker:
-        return self.marker.model()
+    # The models each stage builds from these sections: optics.camera_model / camera_mount /
+    # mirror_model(scene) and markers.marker_model(scene).
 
     # ----------------------------------------------------------------- poses
     def T_world_marker(self) -> np.ndarray:
@@ -219,13 +186,18 @@ class Scene:
         R = rot_z(math.radians(m.yaw_deg)) @ R_flat @ rot_x(math.radians(m.tilt_deg))
         return make_T(R, m.position_m)
 
+    def T_body_cam(self) -> np.ndarray:
+        """4x4 camera (OpenCV) -> body (FRD) of ``[mount]`` (what ``optics.camera_mount`` builds)."""
+        m = self.mount
+        return T_body_cam_mounted(m.lens_position_m, m.pitch_deg, m.roll_deg, m.yaw_deg)
+
     def T_world_body(self, T_body_cam: np.ndarray | None = None) -> np.ndarray:
         """Body (FRD) -> world, such that the lens centre sits ``rig.height_m`` above the floor
         and ``rig.distance_m`` behind the marker centre along the heading (``lateral_m`` to the
         side)."""
         r = self.rig
         if T_body_cam is None:
-            T_body_cam = self.camera_mount().T_body_cam
+            T_body_cam = self.T_body_cam()
         yaw = math.radians(r.yaw_deg)
         R = (rot_z(yaw) @ R_WORLD_BODY_LEVEL @ rot_y(math.radians(r.pitch_deg))
              @ rot_x(math.radians(r.roll_deg)))
@@ -246,7 +218,8 @@ class Scene:
     def with_overrides(self, overrides) -> "Scene":
         return scene_from_dict(apply_overrides(self.to_dict(), overrides), self.source)
 
-    def _resolve(self, path: str) -> Path:
+    def resolve_path(self, path: str) -> Path:
+        """A path from the scene file: relative ones next to the file when found there."""
         p = Path(path)
         if not p.is_absolute() and self.source not in ("<dict>",):
             cand = Path(self.source).parent / p
@@ -274,7 +247,7 @@ def load_scene(path, overrides=None) -> Scene:
 
 def _cross_check(s: Scene) -> None:
     if s.camera.calibration:
-        p = s._resolve(s.camera.calibration)
+        p = s.resolve_path(s.camera.calibration)
         if not p.is_file():
             raise ConfigError(s.source, "camera.calibration", s.camera.calibration, "an existing OpenCV YAML file")
     if s.marker.inner_id is not None and s.marker.inner_id == s.marker.outer_id:
@@ -282,7 +255,7 @@ def _cross_check(s: Scene) -> None:
     if s.room.enabled:
         _check_room(s)
     tex = s.floor.texture
-    if tex not in ("none", "carpet", "concrete", "grass") and not s._resolve(tex).is_file():
+    if tex not in ("none", "carpet", "concrete", "grass") and not s.resolve_path(tex).is_file():
         raise ConfigError(s.source, "floor.texture", tex, "none, carpet, concrete, grass, or an existing image")
 
 
@@ -297,7 +270,7 @@ def _check_room(s: Scene) -> None:
         if not inside(p.position_m) or not p.position_m[2] < r.height_m:
             raise ConfigError(s.source, f"lighting.panels[{i}].position_m", p.position_m,
                               where + " (a panel on the ceiling sits a little below it)")
-    lens = (s.T_world_body() @ s.camera_mount().T_body_cam)[:3, 3]
+    lens = (s.T_world_body() @ s.T_body_cam())[:3, 3]
     if not inside(lens) or not 0 < lens[2] < r.height_m:
         raise ConfigError(s.source, "rig.distance_m", s.rig.distance_m,
                           f"a camera position {where}; the lens would be at {np.round(lens, 3).tolist()}")

@@ -85,6 +85,8 @@ def _convert(x, typ, meta, source, path):
             return [_convert(v, item, {}, source, f"{path}[{i}]") for i, v in enumerate(x)]
         if meta.get("length") and len(x) != meta["length"]:
             raise ConfigError(source, path, x, _allowed(meta, typ))
+        if item is int:
+            return [_convert(v, int, meta, source, f"{path}[{i}]") for i, v in enumerate(x)]
         for v in x:
             _check_number(v, meta, source, path, typ)
         return [float(v) for v in x]

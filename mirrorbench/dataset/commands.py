@@ -2,7 +2,7 @@
 
 The images are what the scene describes: with ``[sensor] enabled``, ``[video] codec`` or
 ``[sensor.blur] enabled`` they go through the sensor/ISP, the video link and the motion blur
-(:func:`mirrorbench.sensor.pipeline.render_realistic_dataset`), else they are the clean sRGB
+(:func:`mirrorbench.dataset.realistic.render_realistic_dataset`), else they are the clean sRGB
 encoding of the render.
 
 Everything is validated (scene file, every field, the frame/spp/seed values, the output
@@ -19,6 +19,8 @@ A frame that fails there is listed at the end (the others are written; rerun to 
 from __future__ import annotations
 
 from mirrorbench.errors import MirrorbenchError
+from mirrorbench.markers import marker_model
+from mirrorbench.optics import camera_model, camera_mount, mirror_model
 
 
 def register(subparsers) -> None:
@@ -63,7 +65,8 @@ def _positive_int(text: str) -> int:
 def run_render(args) -> int:
     from mirrorbench.config.scene import load_scene
     from mirrorbench.dataset.writer import render_dataset
-    from mirrorbench.sensor.pipeline import render_realistic_dataset, uses_image_pipeline
+    from mirrorbench.dataset.realistic import render_realistic_dataset
+    from mirrorbench.sensor.pipeline import uses_image_pipeline
 
     overrides = list(args.overrides)
     # Map the flags onto the schema so they get the same validation and error messages.
@@ -75,7 +78,7 @@ def run_render(args) -> int:
         overrides.append("render.exr=true")
     scene = load_scene(args.scene, overrides)
     # Geometry sanity before rendering: the models build (raises clear InputErrors).
-    scene.camera_model(), scene.marker_model(), scene.mirror_model().geometry(scene.camera_mount())
+    camera_model(scene), marker_model(scene), mirror_model(scene).geometry(camera_mount(scene))
     realistic = uses_image_pipeline(scene)
     what = ""
     if realistic:

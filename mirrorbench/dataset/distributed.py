@@ -57,6 +57,8 @@ from distributed.diagnostics.plugin import WorkerPlugin
 
 from mirrorbench.dataset import sources, writer
 from mirrorbench.errors import MirrorbenchError
+from mirrorbench.optics import camera_model
+from mirrorbench.render.variant import set_render_threads, use_variant_in_thread
 
 #: Seconds to wait for workers of an external scheduler (and without any worker mid-run).
 WORKER_WAIT_S = 60.0
@@ -144,10 +146,7 @@ class _WorkerState:
         """Set the variant in the calling thread (Mitsuba's variant is per thread); fingerprint."""
         if self.fingerprint is None:
             self.fingerprint = process_fingerprint()
-        import mitsuba as mi
-
-        if mi.variant() != self.fingerprint["variant"]:
-            mi.set_variant(self.fingerprint["variant"])
+        use_variant_in_thread(self.fingerprint["variant"])
         return self.fingerprint
 
     def close(self):
@@ -196,8 +195,6 @@ def _fingerprint_task() -> dict:
 
 def _render_task(plan, frames, kind: str, postprocess, sequence: bool, expect: dict) -> dict:
     """One work unit on a worker: ``frames`` of ``plan`` (a batch, or a whole sequence)."""
-    import drjit as dr
-
     t_start, c_start = time.perf_counter(), time.process_time()
     st = _worker_state()
     with st.lock:
@@ -208,8 +205,7 @@ def _render_task(plan, frames, kind: str, postprocess, sequence: bool, expect: d
                                       + "; ".join(bad))
         # Bit-identical images across thread counts need a power-of-two spp (module docstring).
         threads = st.drjit_threads if _pow2(plan.spp) else 1
-        if dr.thread_count() != threads:
-            dr.set_thread_count(threads)
+        set_render_threads(threads)
         timings: dict = {}
         try:
             renderer = st.cache.get(plan.scene)
@@ -460,7 +456,7 @@ def start_jobs(session: ClusterSession, jobs) -> list[Job]:
             if parent not in checked:
                 session.check_shared(plan.out)
                 checked.add(parent)
-            writer.begin_dataset(plan, plan.scene.camera_model())
+            writer.begin_dataset(plan, camera_model(plan.scene))
         except BaseException:
             writer._remove(created)
             raise
@@ -532,7 +528,7 @@ def run_jobs(session: ClusterSession, jobs, *, progress: bool = True, desc: str 
         job.remaining -= new
         bar.update(new)
         if job.remaining <= 0 and job.ok is None:
-            job.ok = writer.finish_dataset(job.plan, job.plan.scene.camera_model(), job.shards, job.errors)
+            job.ok = writer.finish_dataset(job.plan, camera_model(job.plan.scene), job.shards, job.errors)
             if job.errors:
                 summary.failed[str(job.plan.out)] = dict(job.errors)
             if on_done is not None:

@@ -39,6 +39,8 @@ from mirrorbench.optics.camera import CameraModel
 from mirrorbench.optics.coverage import split_distance_px
 from mirrorbench.optics.mirror import MirrorGeometry, points_in_views
 from mirrorbench.transforms import apply_T, inv_T
+from mirrorbench.markers import marker_model
+from mirrorbench.optics import camera_model, camera_mount, mirror_model
 
 VIEWS = ("forward", "mirror")
 #: Column order of a ground-truth record (the writer adds ``frame`` and ``image`` in front).
@@ -52,9 +54,9 @@ ARRAY_SHAPES = {"corners_px": (4, 2), "corner_visible": (4,), "T_cam_marker": (4
 
 
 @lru_cache(maxsize=32)
-def _split_rows(camera: CameraModel, mirror_model, mount) -> np.ndarray:
+def _split_rows(camera: CameraModel, mirror, mount) -> np.ndarray:
     """Per-column split row (W,) of the chief-ray views, cached per geometry (~60 ms to find)."""
-    rows = mirror_model.geometry(mount).split_rows(camera)
+    rows = mirror.geometry(mount).split_rows(camera)
     rows.setflags(write=False)
     return rows
 
@@ -72,13 +74,13 @@ def frame_ground_truth(scene, T_world_body: np.ndarray, T_world_marker: np.ndarr
     T_world_marker : (4, 4), optional
         Marker -> world; defaults to ``scene.T_world_marker()``.
     camera : CameraModel, optional
-        The camera at the render resolution; defaults to ``scene.camera_model()``.
+        The camera at the render resolution; defaults to ``camera_model(scene)``.
     """
-    camera = scene.camera_model() if camera is None else camera
+    camera = camera_model(scene) if camera is None else camera
     T_world_marker = scene.T_world_marker() if T_world_marker is None else np.asarray(T_world_marker, float)
     T_world_body = np.asarray(T_world_body, dtype=float)
-    mount, mirror_model, marker = scene.camera_mount(), scene.mirror_model(), scene.marker_model()
-    geom: MirrorGeometry = mirror_model.geometry(mount)
+    mount, mirror, marker = camera_mount(scene), mirror_model(scene), marker_model(scene)
+    geom: MirrorGeometry = mirror.geometry(mount)
     T_body_cam = mount.T_body_cam
     T_world_cam = T_world_body @ T_body_cam
     T_cam_marker = inv_T(T_world_cam) @ T_world_marker
@@ -98,7 +100,7 @@ def frame_ground_truth(scene, T_world_body: np.ndarray, T_world_marker: np.ndarr
         for view in VIEWS:
             px = vis[view]["px"]
             if geom.enabled:
-                sd = split_distance_px(_split_rows(camera, mirror_model, mount), px)
+                sd = split_distance_px(_split_rows(camera, mirror, mount), px)
                 margin = float(np.min(sd if view == "forward" else -sd))
             else:
                 margin = float("inf") if view == "forward" else float("nan")

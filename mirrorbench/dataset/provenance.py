@@ -7,24 +7,14 @@ benchmark's dataset cache and is recorded in every report's ``run.json``.
 
 from __future__ import annotations
 
-import hashlib
-from pathlib import Path
+from mirrorbench.source_hash import hash_sources
 
 #: Source that determines a dataset's images and ground truth (relative to the package root).
 DATASET_CODE = ("render", "dataset", "optics", "markers", "config", "sensor", "transforms.py",
-                "colour.py")
+                "colour.py", "atomic_io.py")
 
 
 def dataset_code_hash() -> str:
     """SHA-256 (16 hex digits) of the rendering / ground-truth source files, so a code change
     invalidates cached datasets."""
-    root = Path(__file__).resolve().parents[1]
-    h = hashlib.sha256()
-    for name in DATASET_CODE:
-        p = root / name
-        files = sorted(p.rglob("*.py")) if p.is_dir() else [p]
-        for f in files:
-            if f.is_file():
-                h.update(str(f.relative_to(root)).encode())
-                h.update(f.read_bytes())
-    return h.hexdigest()[:16]
+    return hash_sources(DATASET_CODE)[:16]

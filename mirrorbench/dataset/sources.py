@@ -7,7 +7,7 @@ frames form a stateful sequence.
   frame to frame), rendered in order by one process from frame 0.
 - :func:`frame_source`: ``(renderer to call, postprocess or None, close)`` for a scene: the bare
   renderer (clean), or the sensor/ISP + link pipeline and the motion-blur renderer wrapper exactly
-  as :func:`mirrorbench.sensor.pipeline.render_realistic_dataset` builds them (sequence).
+  as :func:`mirrorbench.dataset.realistic.render_realistic_dataset` builds them (sequence).
 - :class:`RendererCache`: one live :class:`~mirrorbench.render.renderer.Renderer` per process,
   reused for every scene with the same :func:`render_signature` (poses, motion and render
   settings are per-frame inputs, so its kernels compile once).
@@ -96,7 +96,7 @@ def frame_source(kind: str, scene, renderer):
         return renderer, None, lambda: None
     if kind != SENSOR:
         raise ValueError(f"unknown frame source {kind!r}")
-    from mirrorbench.sensor.config import SensorConfig
+    from mirrorbench.config.sensor import SensorConfig
     from mirrorbench.sensor.pipeline import MotionRenderer, make_postprocess
 
     pipeline = make_postprocess(scene, camera=renderer.camera)

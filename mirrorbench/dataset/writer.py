@@ -35,10 +35,8 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import shutil
 import time
-import uuid
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from importlib import metadata
@@ -47,15 +45,17 @@ from pathlib import Path
 import numpy as np
 
 from mirrorbench import __version__
+from mirrorbench.atomic_io import TMP_MARK, atomic_write_bytes, temporary_name
 from mirrorbench.colour import srgb_oetf
 from mirrorbench.dataset.groundtruth import ARRAY_SHAPES, COLUMNS, frame_ground_truth
 from mirrorbench.errors import ConfigError, MirrorbenchError
 from mirrorbench.transforms import rot_x, rot_y, rot_z
+from mirrorbench.markers import marker_model
+from mirrorbench.optics import camera_mount, mirror_model
 
 FORMAT = "mirrorbench-dataset"
 FORMAT_VERSION = 1
 MANIFEST, GT_TABLE, IMAGES, SHARDS = "manifest.json", "ground_truth.parquet", "images", "gt"
-_TMP = ".tmp-"
 
 
 # --------------------------------------------------------------------------- small helpers
@@ -69,26 +69,6 @@ def sha256_file(path) -> str:
         for block in iter(lambda: fh.read(1 << 20), b""):
             h.update(block)
     return h.hexdigest()
-
-
-def temporary_name(path) -> Path:
-    """A collision-free temporary next to ``path``: ``NAME.tmp-<uuid4 hex>`` (not the pid, which
-    repeats across machines)."""
-    path = Path(path)
-    return path.with_name(f"{path.name}{_TMP}{uuid.uuid4().hex}")
-
-
-def atomic_write_bytes(path, data: bytes) -> None:
-    """Write ``data`` to ``path`` via a temporary file in the same directory + ``os.replace``."""
-    path = Path(path)
-    tmp = temporary_name(path)
-    try:
-        with open(tmp, "wb") as fh:
-            fh.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
 
 
 def atomic_write_json(path, obj) -> None:
@@ -155,14 +135,11 @@ def encode_png(img: np.ndarray) -> bytes:
 
 def encode_exr(rgb: np.ndarray, path) -> bytes:
     """Linear float32 RGB -> OpenEXR bytes (through Mitsuba's Bitmap: OpenCV's wheel has no EXR)."""
-    from mirrorbench.render.variant import choose_variant
+    from mirrorbench.render.variant import write_exr
 
-    choose_variant()
-    import mitsuba as mi
-
-    tmp = Path(f"{temporary_name(path)}.exr")  # Mitsuba picks the format by the extension
+    tmp = temporary_name(path, ".exr")  # Mitsuba picks the format by the extension
     try:
-        mi.Bitmap(np.ascontiguousarray(rgb, dtype=np.float32), mi.Bitmap.PixelFormat.RGB).write(str(tmp))
+        write_exr(rgb, tmp)
         return tmp.read_bytes()
     finally:
         tmp.unlink(missing_ok=True)
@@ -227,8 +204,10 @@ def config_record(scene, spp: int, seed: int, exr: bool, postprocess, variant: s
             "format_version": FORMAT_VERSION}
 
 
-def config_hash(record: dict) -> str:
-    return sha256_bytes(json.dumps(record, sort_keys=True, default=str).encode())
+def config_hash(record, digits: int = 64) -> str:
+    """SHA-256 (hex, the first ``digits``) of the canonical JSON of ``record`` (sorted keys,
+    ``str`` for what JSON lacks): the key of a dataset's config, and of the benchmark's cache."""
+    return sha256_bytes(json.dumps(record, sort_keys=True, default=str).encode())[:digits]
 
 
 # --------------------------------------------------------------------------- output directory
@@ -348,7 +327,7 @@ def write_table(out: Path, shards: list[dict]) -> str:
 
 def _manifest(scene, camera, cfg: dict, cfg_hash: str, frames: int, spp: int, seed: int, exr: bool,
               variant_info: dict, status: str, hashes: dict | None) -> dict:
-    mount, mirror = scene.camera_mount(), scene.mirror_model()
+    mount, mirror = camera_mount(scene), mirror_model(scene)
     geom = mirror.geometry(mount)
     return {
         "format": FORMAT, "format_version": FORMAT_VERSION, "status": status, "config_hash": cfg_hash,
@@ -362,7 +341,7 @@ def _manifest(scene, camera, cfg: dict, cfg_hash: str, frames: int, spp: int, se
                              "enabled": bool(geom.enabled)},
         "T_body_cam": mount.T_body_cam.tolist(),
         "markers": {name: {"name": name, "id": int(i), "side_m": float(s)}
-                    for name, i, s in scene.marker_model().parts()},
+                    for name, i, s in marker_model(scene).parts()},
         "columns": {"array_shapes": {k: list(v) for k, v in ARRAY_SHAPES.items()},
                     "order": ["frame", "image", "exr", *COLUMNS],
                     "note": "array columns are flattened row-major; mirrorbench.dataset.load_dataset "
@@ -607,7 +586,7 @@ def finish_dataset(plan: DatasetPlan, camera, shards: dict, errors: dict | None 
 def remove_stale_temporaries(out) -> None:
     """Delete temporaries a killed writer left in a dataset's image and shard folders."""
     for sub in (IMAGES, SHARDS):
-        for stale in (Path(out) / sub).glob(f"*{_TMP}*"):
+        for stale in (Path(out) / sub).glob(f"*{TMP_MARK}*"):
             stale.unlink(missing_ok=True)
 
 

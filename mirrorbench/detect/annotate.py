@@ -50,7 +50,7 @@ def draw_detections(image: np.ndarray, detections, camera=None, mirror_geometry=
         L = axis_length_m[k] if isinstance(axis_length_m, (list, tuple)) else (axis_length_m or 0.05)
         P = apply_T(np.asarray(T, float), np.array([[0, 0, 0], [L, 0, 0], [0, L, 0], [0, 0, L]], float))
         if d.view == "mirror" and mirror_geometry is not None:
-            P = apply_T(mirror_geometry.D, P)
+            P = apply_T(mirror_geometry.reflection_T, P)
         uv = camera.project(P)
         if not np.isfinite(uv).all():
             continue

@@ -30,6 +30,8 @@ import numpy as np
 
 from mirrorbench.config.schema import spec
 from mirrorbench.errors import ConfigError
+from mirrorbench.markers import marker_model
+from mirrorbench.optics import camera_model, camera_mount, mirror_model
 
 FRAME_SOURCES = ("render", "synthetic")
 
@@ -78,14 +80,14 @@ class CameraLoop:
         self.cfg = cfg or CameraLoopConfig()
         self.seed = int(seed)
         self.scene = flight_scene(scene, self.cfg)
-        self.camera = self.scene.camera_model()
-        self.mirror_geometry = self.scene.mirror_model().geometry(self.scene.camera_mount())
-        self.marker = self.scene.marker_model()
+        self.camera = camera_model(self.scene)
+        self.mirror_geometry = mirror_model(self.scene).geometry(camera_mount(self.scene))
+        self.marker = marker_model(self.scene)
         self.renderer = None
         self._own_renderer = False
         self.pipeline = None
         if self.cfg.frames == "render":
-            from mirrorbench.sensor.config import VideoConfig
+            from mirrorbench.config.sensor import VideoConfig
             from mirrorbench.sensor.pipeline import FramePipeline
 
             if renderer is None:
@@ -118,7 +120,7 @@ class CameraLoop:
         if self.cfg.frames == "synthetic":
             return self._synthetic(T_world_body, T_world_marker)
         from mirrorbench.dataset.writer import _render_seed
-        from mirrorbench.sensor.config import BlurConfig
+        from mirrorbench.config.sensor import BlurConfig
         from mirrorbench.sensor.motion import render_with_motion
 
         c = self.cfg

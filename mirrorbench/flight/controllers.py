@@ -50,6 +50,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from mirrorbench.config.schema import spec
+from mirrorbench.optics import camera_model, camera_mount, mirror_model
 
 Rc = tuple  # (lr, fb, ud, yaw) ints
 ZERO: Rc = (0, 0, 0, 0)
@@ -341,7 +342,7 @@ def _alignment_signs(camera, mirror_geometry, T_body_cam) -> tuple[int, int]:
     T_world_body = make_T(R, [0.0, 0.0, h])
     T_cam_world = inv_T(T_world_body @ np.asarray(T_body_cam, float))
     pts = np.array([[0.5 * h, 0.0, 0.0], [0.7 * h, 0.0, 0.0], [0.6 * h, 0.1, 0.0]])  # world: ahead, left
-    uv = camera.project(apply_T(mirror_geometry.D @ T_cam_world, pts))
+    uv = camera.project(apply_T(mirror_geometry.reflection_T @ T_cam_world, pts))
     dv_dx = uv[1, 1] - uv[0, 1]
     du_dleft = uv[2, 0] - 0.5 * (uv[0, 0] + uv[1, 0])
     return _sgn(dv_dx) or 1, -(_sgn(du_dleft) or -1)
@@ -652,7 +653,7 @@ class ViewFootprints:
     def __init__(self, scene, h1: float = 1.0, h2: float = 2.0):
         from mirrorbench.optics.coverage import scene_coverage
 
-        self.lens_x_m = float(scene.camera_mount().lens_position_m[0])
+        self.lens_x_m = float(camera_mount(scene).lens_position_m[0])
         c1, c2 = scene_coverage(scene, height_m=h1), scene_coverage(scene, height_m=h2)
 
         def affine(a, b):
@@ -688,9 +689,9 @@ def final_height_m(scene, margin_m: float = 0.06, h_max: float = 2.5, step: floa
     from mirrorbench.transforms import inv_T, make_T
 
     fp = footprints or ViewFootprints(scene)
-    cam = scene.camera_model()
-    mount = scene.camera_mount()
-    geom = scene.mirror_model().geometry(mount)
+    cam = camera_model(scene)
+    mount = camera_mount(scene)
+    geom = mirror_model(scene).geometry(mount)
     side = scene.marker.side_m
     T_body_cam = mount.T_body_cam
     R_wb = np.diag([1.0, -1.0, -1.0])

@@ -47,6 +47,8 @@ import numpy as np
 from mirrorbench.atomic_io import atomic_write
 from mirrorbench.errors import ConfigError, InputError
 from mirrorbench.flight import sdk
+from mirrorbench.markers import marker_model
+from mirrorbench.optics import camera_model
 
 #: (assumption) reply to a command sent while a blocking motion runs (as the dynamics' text).
 ERR_BUSY = "error Busy"
@@ -245,8 +247,8 @@ class SyntheticCamera(_Camera):
         from mirrorbench.detect.synthetic import background
 
         self.scene = scene
-        self.camera = scene.camera_model().scaled(scale)
-        self.marker = scene.marker_model()
+        self.camera = camera_model(scene).scaled(scale)
+        self.marker = marker_model(scene)
         self._bg = background(self.camera.width, self.camera.height, seed=seed)
 
     def capture(self, T_world_body: np.ndarray, occluded: bool = False) -> np.ndarray:
@@ -269,7 +271,7 @@ class RenderedCamera(_Camera):
 
     def __init__(self, scene, scale: float = 1 / 3, spp: int = 8, seed: int = 0):
         from mirrorbench.render.renderer import Renderer
-        from mirrorbench.sensor.config import VideoConfig
+        from mirrorbench.config.sensor import VideoConfig
         from mirrorbench.sensor.pipeline import FramePipeline
         from mirrorbench.transforms import make_T
 

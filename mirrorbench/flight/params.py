@@ -37,6 +37,7 @@ import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from mirrorbench.atomic_io import atomic_write_text
 from mirrorbench.config.schema import build, spec, to_dict
 from mirrorbench.errors import ConfigError
 from mirrorbench.flight.camera import CameraLoopConfig
@@ -44,6 +45,8 @@ from mirrorbench.flight.controllers import CONTROLLERS, CascadeParams, PaperPara
 from mirrorbench.flight.dynamics import TelloDynamicsParams
 from mirrorbench.flight.strategy import StrategyParams
 from mirrorbench.flight.wind import WindConfig
+from mirrorbench.optics import camera_model, camera_mount, mirror_model
+from mirrorbench.source_hash import hash_sources
 
 FORMAT = "mirrorbench-validated-flight-params"
 FORMAT_VERSION = 1
@@ -103,16 +106,7 @@ def flight_params_from_dict(data: dict | None, source: str = "<dict>") -> Flight
 # ----------------------------------------------------------------------------- hashes
 def code_sha256() -> str:
     """sha256 over the sources in :data:`VALIDATED_CODE` (relative path + bytes, sorted)."""
-    root = Path(__file__).resolve().parents[1]
-    h = hashlib.sha256()
-    for name in VALIDATED_CODE:
-        p = root / name
-        files = sorted(p.rglob("*.py")) if p.is_dir() else [p]
-        for f in files:
-            if f.is_file():
-                h.update(str(f.relative_to(root)).encode())
-                h.update(f.read_bytes())
-    return h.hexdigest()
+    return hash_sources(VALIDATED_CODE)
 
 
 def file_sha256(path) -> str:
@@ -130,9 +124,9 @@ def sign(content: dict) -> str:
 
 def rig_record(scene) -> dict:
     """What the validation assumed about the rig (camera, extrinsic, mirror, marker)."""
-    cam = scene.camera_model()
-    mount = scene.camera_mount()
-    mirror = scene.mirror_model()
+    cam = camera_model(scene)
+    mount = camera_mount(scene)
+    mirror = mirror_model(scene)
     cam_d = {k: (list(v) if isinstance(v, tuple) else v) for k, v in cam.to_dict().items()}
     mirror_d = {f.name: getattr(mirror, f.name) for f in dataclasses.fields(mirror)}
     return {
@@ -174,14 +168,9 @@ def write_validated_params(path, params: FlightParams, *, experiment_path, scene
     doc = dict(content)
     doc["signature"] = {"sha256": sign(content)}
     path = Path(path)
-    tmp = path.with_name("." + path.name + ".tmp")
     header = ("# Validated flight parameters written by `mirrorbench landing`. Do not edit: the signature\n"
               "# covers every table, and `fly --tello --params` refuses an edited file.\n")
-    with open(tmp, "wb") as fh:
-        fh.write(header.encode())
-        tomli_w.dump(doc, fh)
-    tmp.replace(path)
-    return path
+    return atomic_write_text(path, header + tomli_w.dumps(doc))
 
 
 def _toml_safe(obj):

@@ -23,6 +23,8 @@ import numpy as np
 import pandas as pd
 
 from mirrorbench.errors import InputError
+from mirrorbench.markers import marker_model
+from mirrorbench.optics import camera_mount
 
 
 def _pose_from_row(row) -> np.ndarray:
@@ -67,7 +69,7 @@ def replay_flight(flight_dir, every: int = 10, scale: float = 1.0, spp: int = 16
         raise InputError(f"replay: --every must be >= 1, got {every}")
     fid = dataclasses.replace(params.fidelity, frames="render", scale=float(scale), spp=int(spp))
     loop = CameraLoop(scene, fid, seed=int(summary.get("seed", 0)), renderer=renderer)
-    perc = Perception(loop.camera, loop.mirror_geometry, loop.scene.marker_model(), loop.scene.camera_mount().T_body_cam,
+    perc = Perception(loop.camera, loop.mirror_geometry, marker_model(loop.scene), camera_mount(loop.scene).T_body_cam,
                       tracking=False)
     t_sim = df["t_sim_s"].to_numpy()
     proc = df[(df["frame_index"] >= 0) & df["true_wx_m"].notna()].iloc[::every]

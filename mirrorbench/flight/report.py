@@ -18,6 +18,7 @@ import pandas as pd
 
 from mirrorbench.flight.montecarlo import (PAPER_MEAN_ERROR_CM, PAPER_MEAN_TIME_S, PAPER_TABLE2, STEP_NAMES, STEPS,
                                            _atomic_df)
+from mirrorbench.markers import marker_model
 
 N_BOOT = 10_000
 COLOURS = {"paper": "tab:orange", "paper_text": "tab:brown", "cascade": "tab:blue"}
@@ -254,7 +255,7 @@ def write_landing_report(out: Path, exp, runs: pd.DataFrame, replay_rows: pd.Dat
     plots = {}
     if len(main):
         plots["fig13"] = plot_errors(main, out / "fig13_landing_errors.png", scene.marker.side_m,
-                                     scene.marker_model().inner_side_m)
+                                     marker_model(scene).inner_side_m)
         plots["steps"] = plot_steps(main, out / "step_times.png")
         for c, g in main.groupby("controller", sort=False):
             g = g[np.isfinite(g["duration_s"])]

@@ -15,6 +15,8 @@ import numpy as np
 
 from mirrorbench.atomic_io import atomic_write_bytes
 from mirrorbench.flight.params import FlightParams
+from mirrorbench.markers import marker_model
+from mirrorbench.optics import camera_mount
 
 #: ``--quick``: the acceptance flight's settings (4 spp at 480x360, 10 Hz, no blur, 0.2 s latency).
 QUICK_OVERRIDES = {"fidelity.scale": 0.5, "fidelity.spp": 4, "fidelity.control_hz": 10.0, "fidelity.blur": False,
@@ -27,7 +29,7 @@ def start_pose(scene, start) -> np.ndarray:
     s = scene.with_overrides({"rig.distance_m": start.distance_m, "rig.lateral_m": start.lateral_m,
                               "rig.height_m": start.height_m, "rig.yaw_deg": start.yaw_deg,
                               "rig.pitch_deg": 0.0, "rig.roll_deg": 0.0})
-    return s.T_world_body(s.camera_mount().T_body_cam)
+    return s.T_world_body(camera_mount(s).T_body_cam)
 
 
 def build_stack(scene, params: FlightParams, seed: int, renderer=None, faults=None, perception_wrapper=None):
@@ -45,8 +47,8 @@ def build_stack(scene, params: FlightParams, seed: int, renderer=None, faults=No
     drone = SimTello(scene, start_pose(scene, P.start), dynamics=P.dynamics, wind=wind, camera_cfg=P.fidelity,
                      seed=seed, airborne=P.start.airborne, faults=faults, renderer=renderer)
     fscene = drone.scene
-    T_body_cam = fscene.camera_mount().T_body_cam
-    perception = Perception(drone.camera, drone.camera_loop.mirror_geometry, fscene.marker_model(), T_body_cam)
+    T_body_cam = camera_mount(fscene).T_body_cam
+    perception = Perception(drone.camera, drone.camera_loop.mirror_geometry, marker_model(fscene), T_body_cam)
     if perception_wrapper is not None:
         perception = perception_wrapper(perception)
     name = P.controller.name
@@ -138,7 +140,7 @@ def scene_record(scene) -> dict:
     for sec, key in (("floor", "texture"), ("camera", "calibration")):
         v = d.get(sec, {}).get(key)
         if isinstance(v, str) and v and v not in ("none", "carpet", "concrete", "grass"):
-            d[sec][key] = str(scene._resolve(v).resolve())
+            d[sec][key] = str(scene.resolve_path(v).resolve())
     return _none_to_str(d)
 
 

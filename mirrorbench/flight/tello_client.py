@@ -268,18 +268,21 @@ class TelloLink:
                 self._cmd_lock.release()
 
     # ------------------------------------------------------------------ state
-    def _state_loop(self) -> None:
-        s = self._state_sock
+    def _datagrams(self, sock, size: int):
+        """``(data, received_at)`` of each datagram from the drone's host on ``sock`` until
+        stopped or the socket closes (timeouts only re-check the stop flag)."""
         while not self._stop.is_set():
             try:
-                data, addr = s.recvfrom(2048)
+                data, addr = sock.recvfrom(size)
             except (TimeoutError, socket.timeout):
                 continue
             except OSError:
                 return
-            if addr[0] != self.host:
-                continue
-            t = self.clock()
+            if addr[0] == self.host:
+                yield data, self.clock()
+
+    def _state_loop(self) -> None:
+        for data, t in self._datagrams(self._state_sock, 2048):
             fields = sdk.parse_state(data)
             if not fields:
                 continue
@@ -304,19 +307,9 @@ class TelloLink:
 
     # ------------------------------------------------------------------ video
     def _video_loop(self) -> None:
-        s = self._video_sock
         asm, dec = sdk.FrameAssembler(), None
         index = 0
-        while not self._stop.is_set():
-            try:
-                data, addr = s.recvfrom(65536)
-            except (TimeoutError, socket.timeout):
-                continue
-            except OSError:
-                return
-            if addr[0] != self.host:
-                continue
-            t = self.clock()
+        for data, t in self._datagrams(self._video_sock, 65536):
             self.stats.video_datagrams += 1
             au = asm.feed(data, t)
             if au is None:

@@ -33,6 +33,8 @@ import numpy as np
 
 from mirrorbench.errors import ConfigError, InputError
 from mirrorbench.flight import sdk
+from mirrorbench.markers import marker_model
+from mirrorbench.optics import camera_model, camera_mount, mirror_model
 
 #: Read commands a dry run sends, logged with their replies (the real texts, for the record).
 DRY_RUN_QUERIES = ("battery?", "sdk?", "sn?", "height?", "tof?", "temp?", "attitude?", "baro?", "wifi?")
@@ -119,13 +121,13 @@ def _stack(scene, params, controller_name: str | None):
     from mirrorbench.flight.dynamics import TelloDynamicsParams
     from mirrorbench.flight.perception import Perception
 
-    camera = scene.camera_model()
+    camera = camera_model(scene)
     if (camera.width, camera.height) != (sdk.STREAM_WIDTH, sdk.STREAM_HEIGHT):
         raise InputError(f"the scene's camera is {camera.width}x{camera.height}; the Tello streams "
                          f"{sdk.STREAM_WIDTH}x{sdk.STREAM_HEIGHT} (set camera.scale = 1)")
-    mount = scene.camera_mount()
-    geom = scene.mirror_model().geometry(mount)
-    perception = Perception(camera, geom, scene.marker_model(), mount.T_body_cam)
+    mount = camera_mount(scene)
+    geom = mirror_model(scene).geometry(mount)
+    perception = Perception(camera, geom, marker_model(scene), mount.T_body_cam)
     name = controller_name or params.controller.name
     nominal = TelloDynamicsParams(speed_mode=params.dynamics.speed_mode)
     table = dataclasses.asdict(params.controller.paper if name.startswith("paper") else params.controller.cascade)

@@ -14,13 +14,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mirrorbench.config.marker_facts import AUTHORS_QUIET_ZONE_CELLS
 from mirrorbench.errors import InputError
 
 CELLS = 7  # 5x5 data bits + 1-cell black border on each side
 DICTIONARY_NAME = "DICT_5X5_50"
-#: The authors' image: 10000 px square, outer black square spans pixels 613-9386, i.e. a white
-#: quiet zone of 613 / (8774 / 7) = 0.489 cells on each side.
-AUTHORS_QUIET_ZONE_CELLS = 613.0 / (8774.0 / 7.0)
 
 
 def aruco_dictionary(name: str = DICTIONARY_NAME):

@@ -23,6 +23,8 @@ from mirrorbench.optics.camera import CameraModel
 from mirrorbench.optics.mirror import MirrorGeometry, MirrorModel, points_in_views
 from mirrorbench.transforms import R_WORLD_BODY_LEVEL as _R_WORLD_BODY_LEVEL
 from mirrorbench.transforms import apply_T, inv_T, make_T, rot_x, rot_y
+from mirrorbench.optics.scene_models import camera_model, camera_mount, mirror_model
+
 VIEWS = ("forward", "mirror")
 
 
@@ -119,7 +121,7 @@ def _partial_views(camera, geom, P_cam, split_rows, blur_px) -> dict:
     """(N,) bool per view: the point's image lies beyond the split on the other view's side but
     within half the edge blur of it (seen through part of the aperture only), inside the image."""
     out = {}
-    for view, Q in (("forward", P_cam), ("mirror", apply_T(geom.D, P_cam))):
+    for view, Q in (("forward", P_cam), ("mirror", apply_T(geom.reflection_T, P_cam))):
         uv = camera.project(Q)
         inside = ((Q[:, 2] > 0) & np.isfinite(uv).all(axis=1) & (uv[:, 0] >= -0.5)
                   & (uv[:, 0] <= camera.width - 0.5) & (uv[:, 1] >= -0.5) & (uv[:, 1] <= camera.height - 0.5))
@@ -203,7 +205,7 @@ def view_coverage(camera: CameraModel, mount, mirror, height_m: float, pitch_deg
 
 def scene_coverage(scene, height_m: float | None = None, pitch_deg: float | None = None, **kw) -> Coverage:
     """:func:`view_coverage` for a scene's camera, mount and mirror (rig height/pitch by default)."""
-    return view_coverage(scene.camera_model(), scene.camera_mount(), scene.mirror_model(),
+    return view_coverage(camera_model(scene), camera_mount(scene), mirror_model(scene),
                          scene.rig.height_m if height_m is None else height_m,
                          scene.rig.pitch_deg if pitch_deg is None else pitch_deg, **kw)
 

@@ -17,15 +17,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from mirrorbench.optics.camera import CameraModel
-from mirrorbench.transforms import apply_T, inv_T, make_T, reflection_T, rot_x, rot_y, rot_z
+from mirrorbench.transforms import T_body_cam_mounted, apply_T, inv_T, reflection_T
 
-#: OpenCV camera axes expressed in the body frame for a level, forward-looking camera:
-#: camera x (right) = body y, camera y (down) = body z, camera z (forward) = body x.
-R_BODY_CAM_LEVEL = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
 
 #: Flip of the virtual camera's y axis, so the virtual camera is right-handed and its image is
 #: the real mirror-view image flipped top-to-bottom about cy.
-F_VIRTUAL = np.diag([1.0, -1.0, 1.0, 1.0])
+T_REFLECTED_CAM_VCAM = np.diag([1.0, -1.0, 1.0, 1.0])
 
 
 @dataclass(frozen=True)
@@ -43,9 +40,7 @@ class CameraMount:
     @property
     def T_body_cam(self) -> np.ndarray:
         """4x4: camera (OpenCV) coordinates -> body (FRD) coordinates."""
-        R = (rot_z(math.radians(self.yaw_deg)) @ rot_y(-math.radians(self.pitch_deg))
-             @ rot_x(math.radians(self.roll_deg)) @ R_BODY_CAM_LEVEL)
-        return make_T(R, self.lens_position_m)
+        return T_body_cam_mounted(self.lens_position_m, self.pitch_deg, self.roll_deg, self.yaw_deg)
 
     @classmethod
     def from_T(cls, T_body_cam: np.ndarray) -> "ExplicitMount":
@@ -134,7 +129,7 @@ class MirrorGeometry:
         return float(self.normal_cam @ self.edge_centre_cam)
 
     @property
-    def D(self) -> np.ndarray:
+    def reflection_T(self) -> np.ndarray:
         """4x4 reflection in the mirror plane, camera frame (improper, an involution)."""
         return reflection_T(self.normal_cam, self.offset_m)
 
@@ -145,7 +140,7 @@ class MirrorGeometry:
         ``T_vcam_marker = inv(T_cam_vcam) @ T_cam_marker`` is the real marker seen by the virtual
         camera: a proper rigid transform.
         """
-        return self.D @ F_VIRTUAL
+        return self.reflection_T @ T_REFLECTED_CAM_VCAM
 
     @property
     def corners_cam(self) -> np.ndarray:
@@ -237,7 +232,7 @@ def points_in_views(camera: CameraModel, geom: MirrorGeometry, points_cam: np.nd
 
     # Mirror: the camera sees the virtual point D p; its chief ray must cross the mirror rectangle
     # before reaching it, and the real point must lie on the reflective side.
-    V = apply_T(geom.D, P)
+    V = apply_T(geom.reflection_T, P)
     uv_m = camera.project(V)
     vdist = np.linalg.norm(V, axis=1)
     vdirs = V / np.maximum(vdist, 1e-12)[:, None]

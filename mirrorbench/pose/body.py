@@ -10,12 +10,11 @@ axis 10 deg below the body x axis).
 
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
+from mirrorbench.atomic_io import atomic_write
 from mirrorbench.errors import ConfigError, InputError
 from mirrorbench.optics.mirror import CameraMount
 
@@ -166,9 +165,8 @@ def save_extrinsic(path, T_body_cam: np.ndarray) -> Path:
     if suffix not in _TOML_SUFFIXES + _YAML_SUFFIXES:
         raise ConfigError(str(p), "(suffix)", p.suffix, "one of .yaml .yml .xml .json (OpenCV) or .toml")
     p.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=".tmp_extrinsic_", suffix=p.suffix, dir=p.parent)
-    os.close(fd)
-    try:
+
+    def write(tmp):
         if suffix in _TOML_SUFFIXES:
             import tomli_w
 
@@ -178,11 +176,8 @@ def save_extrinsic(path, T_body_cam: np.ndarray) -> Path:
         else:
             import cv2
 
-            fs = cv2.FileStorage(tmp, cv2.FILE_STORAGE_WRITE)
+            fs = cv2.FileStorage(str(tmp), cv2.FILE_STORAGE_WRITE)
             fs.write("T_body_cam", T)
             fs.release()
-        os.replace(tmp, p)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-    return p
+
+    return atomic_write(p, write, suffix=p.suffix)  # OpenCV picks the format by the extension

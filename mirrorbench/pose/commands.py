@@ -18,13 +18,15 @@ a bad image stops the run with a clear error and leaves no partial output.
 from __future__ import annotations
 
 import json
-import os
 import time
 from pathlib import Path
 
 import numpy as np
 
+from mirrorbench.atomic_io import atomic_write
 from mirrorbench.errors import InputError, MirrorbenchError
+from mirrorbench.markers import marker_model
+from mirrorbench.optics import camera_mount, mirror_model
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
 ARRAY_SHAPES = {"corners_px": (4, 2), "T_cam_marker": (4, 4)}
@@ -88,8 +90,8 @@ def rig_from_manifest(path) -> dict:
     geom, marker = None, None
     if isinstance(man.get("scene"), dict):
         scene = scene_from_dict(man["scene"], str(p))
-        geom = scene.mirror_model().geometry(scene.camera_mount())
-        marker = scene.marker_model()
+        geom = mirror_model(scene).geometry(camera_mount(scene))
+        marker = marker_model(scene)
         plane = man.get("mirror_plane_cam")
         if plane and not np.allclose(plane["normal"], geom.normal_cam, atol=1e-9):
             raise InputError(f"{p}: mirror_plane_cam disagrees with the scene's mirror model")
@@ -195,14 +197,7 @@ def write_results(rows: list[dict], path) -> Path:
                  "note": "array columns are flattened row-major; mirrorbench.pose.commands.load_detections "
                          "reshapes them"})
     table = pa.Table.from_pylist([{c: r.get(c) for c in COLUMNS} for r in rows], schema=schema)
-    tmp = path.with_name(f".tmp-{os.getpid()}-{path.name}")
-    try:
-        pq.write_table(table, tmp)
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-    return path
+    return atomic_write(path, lambda tmp: pq.write_table(table, tmp))
 
 
 def load_detections(path):

@@ -3,7 +3,7 @@
 Frames: everything in the real OpenCV camera frame C unless named otherwise; metres.
 
 What the camera sees in the mirror view is the virtual marker ``D X`` (``D`` = the mirror's
-Householder reflection ``MirrorGeometry.D``, improper). Mirror-view corner ``i`` is the image
+Householder reflection ``MirrorGeometry.reflection_T``, improper). Mirror-view corner ``i`` is the image
 of the real marker's corner ``i`` (the detectors' contract), so the corners run in mirrored
 order and no proper pose maps the printed corners onto them. Two equivalent conversions:
 
@@ -48,7 +48,7 @@ from mirrorbench.pose.solvers import PoseResult, check_correspondences, reprojec
 from mirrorbench.transforms import apply_T, inv_T, make_T, rot_y
 
 #: The virtual marker's frame flip: object points X' = G X (marker y reversed).
-G_MARKER = np.diag([1.0, -1.0, 1.0, 1.0])
+T_VMARKER_MARKER = np.diag([1.0, -1.0, 1.0, 1.0])
 
 #: Eq. 1: MV = MC rotated 180 deg about Y_MC.
 R0 = rot_y(np.pi).round(15)
@@ -62,8 +62,8 @@ class PaperMirrorFrames:
 
     ``T_mc_cam``: real camera in the front mirror frame (R_MC, t_MC of Eq. 2);
     ``T_mc_mv`` = R0 (Eq. 1); ``T_mv_vcam`` = ``T_mc_cam`` (Eqs. 3-4); ``T_mc_vcam`` (Eq. 5);
-    ``T_cam_vcam`` (R_CU, t_CU of Eqs. 6-7); ``H_cam``: the flip relating U to the reflected
-    camera, ``T_cam_vcam = D @ H_cam``.
+    ``T_cam_vcam`` (R_CU, t_CU of Eqs. 6-7); ``T_reflected_cam_vcam``: the flip relating U to the reflected
+    camera, ``T_cam_vcam = D @ T_reflected_cam_vcam``.
     """
 
     T_mc_cam: np.ndarray
@@ -71,7 +71,7 @@ class PaperMirrorFrames:
     T_mv_vcam: np.ndarray
     T_mc_vcam: np.ndarray
     T_cam_vcam: np.ndarray
-    H_cam: np.ndarray
+    T_reflected_cam_vcam: np.ndarray
 
 
 def paper_mirror_frames(mirror_geometry) -> PaperMirrorFrames:
@@ -96,13 +96,13 @@ def paper_mirror_frames(mirror_geometry) -> PaperMirrorFrames:
     T_mv_vcam = T_mc_cam.copy()                       # Eqs. 3-4
     T_mc_vcam = T_mc_mv @ T_mv_vcam                   # Eq. 5
     T_cam_vcam = inv_T(T_mc_cam) @ T_mc_vcam          # Eqs. 6-7
-    H_cam = inv_T(T_mc_cam) @ np.diag([-1.0, 1.0, 1.0, 1.0]) @ T_mc_cam
-    return PaperMirrorFrames(T_mc_cam, T_mc_mv, T_mv_vcam, T_mc_vcam, T_cam_vcam, H_cam)
+    T_reflected_cam_vcam = inv_T(T_mc_cam) @ np.diag([-1.0, 1.0, 1.0, 1.0]) @ T_mc_cam
+    return PaperMirrorFrames(T_mc_cam, T_mc_mv, T_mv_vcam, T_mc_vcam, T_cam_vcam, T_reflected_cam_vcam)
 
 
 def virtual_to_real_householder(T_cam_vmarker: np.ndarray, mirror_geometry) -> np.ndarray:
     """Real ``T_cam_marker`` from the virtual marker's pose (solved with ``G X``): D T G."""
-    return mirror_geometry.D @ np.asarray(T_cam_vmarker, dtype=float) @ G_MARKER
+    return mirror_geometry.reflection_T @ np.asarray(T_cam_vmarker, dtype=float) @ T_VMARKER_MARKER
 
 
 def virtual_to_real_paper(T_cam_vmarker: np.ndarray, mirror_geometry,
@@ -110,7 +110,7 @@ def virtual_to_real_paper(T_cam_vmarker: np.ndarray, mirror_geometry,
     """Real ``T_cam_marker`` the paper's way (Eqs. 8-10, flips made explicit): H T_U_V G."""
     f = frames or paper_mirror_frames(mirror_geometry)
     T_vcam_vmarker = inv_T(f.T_cam_vcam) @ np.asarray(T_cam_vmarker, dtype=float)  # Eq. 8
-    return f.H_cam @ T_vcam_vmarker @ G_MARKER                                      # Eqs. 9-10
+    return f.T_reflected_cam_vcam @ T_vcam_vmarker @ T_VMARKER_MARKER                                      # Eqs. 9-10
 
 
 def _orthonormalise(T: np.ndarray) -> np.ndarray:
@@ -150,7 +150,7 @@ def solve_mirror_pose(object_points, image_points_px, camera, mirror_geometry, m
         frames = paper_mirror_frames(mirror_geometry)
         convert = lambda T: virtual_to_real_paper(T, mirror_geometry, frames)  # noqa: E731
     alts = [_orthonormalise(convert(T)) for T in res_v.alternatives]
-    D = mirror_geometry.D
+    D = mirror_geometry.reflection_T
     errs = [reprojection_rms_px(D @ T, X, uv, camera) for T in alts]
     return replace(res_v, T_cam_marker=alts[0], reproj_error_px=errs[0], alternatives=alts,
                    alternative_errors_px=errs, view="mirror")
@@ -184,4 +184,4 @@ def solve_detection_pose(detection, camera, mirror_geometry, marker, method: str
 
 def mirror_view_pixels(camera, mirror_geometry, T_cam_marker, object_points) -> np.ndarray:
     """Where the real points (marker frame) appear in the mirror view: project(D T X), pixels."""
-    return camera.project(apply_T(mirror_geometry.D @ T_cam_marker, np.asarray(object_points, float)))
+    return camera.project(apply_T(mirror_geometry.reflection_T @ T_cam_marker, np.asarray(object_points, float)))

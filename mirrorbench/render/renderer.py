@@ -18,6 +18,7 @@ import numpy as np
 
 from mirrorbench.errors import InputError
 from mirrorbench.render.variant import choose_variant
+from mirrorbench.optics import camera_model, camera_mount, mirror_model
 
 
 class Renderer:
@@ -57,23 +58,23 @@ class Renderer:
         import drjit as dr
         import mitsuba as mi
 
-        from mirrorbench.render import scene_builder, sensor
+        from mirrorbench.render import camera_plugin, scene_builder
 
         if sensor_type not in ("opencv", "perspective"):
             raise InputError(f"sensor_type must be 'opencv' or 'perspective', got {sensor_type!r}")
         self._dr, self._mi = dr, mi
         self.scene_config = scene
-        self.camera = scene.camera_model()
-        self.T_body_cam = scene.camera_mount().T_body_cam
-        self.mirror_geometry = scene.mirror_model().geometry(scene.camera_mount())
+        self.camera = camera_model(scene)
+        self.T_body_cam = camera_mount(scene).T_body_cam
+        self.mirror_geometry = mirror_model(scene).geometry(camera_mount(scene))
         self.T_world_body0 = scene.T_world_body(self.T_body_cam)
         self.T_world_marker0 = scene.T_world_marker()
         T_world_cam = self.T_world_body0 @ self.T_body_cam
         if sensor_type == "opencv":
-            sd = sensor.sensor_dict(self.camera, T_world_cam, sampler=scene.render.sampler, spp=scene.render.spp)
+            sd = camera_plugin.sensor_dict(self.camera, T_world_cam, sampler=scene.render.sampler, spp=scene.render.spp)
         else:
-            sd = sensor.perspective_sensor_dict(self.camera, T_world_cam)
-        self._to_world_fn = sensor.to_world_from_T_world_cam
+            sd = camera_plugin.perspective_sensor_dict(self.camera, T_world_cam)
+        self._to_world_fn = camera_plugin.to_world_from_T_world_cam
         self._compensate = scene_builder.compensate_spawn_offset
         self._ray_epsilon = float(mi.math.RayEpsilon)
         self._spec = scene_builder.build_scene_dict(scene, self.camera, self.mirror_geometry, T_world_cam,

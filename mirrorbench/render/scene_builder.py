@@ -41,6 +41,8 @@ import numpy as np
 from mirrorbench.errors import InputError
 from mirrorbench.render import textures
 from mirrorbench.transforms import make_T, rot_x, rot_z
+from mirrorbench.markers import marker_model
+from mirrorbench.optics import mirror_model
 
 #: Linear diffuse reflectance of laser-printer toner and of office paper (typical measured
 #: values: toner ~3-5 %, 80 g/m^2 paper ~80-85 %).
@@ -160,14 +162,14 @@ def T_cam_mirror_rect(geom) -> tuple[np.ndarray, np.ndarray]:
     return make_T(R, centre), n
 
 
-def mirror_faces(mirror_model, geom) -> list[tuple[str, np.ndarray, dict]]:
+def mirror_faces(mirror, geom) -> list[tuple[str, np.ndarray, dict]]:
     """``[(key, T_cam_rect, bsdf_dict)]`` for the mirror (empty when disabled)."""
     if not geom.enabled:
         return []
     T, n = T_cam_mirror_rect(geom)
-    if mirror_model.surface == "aluminium":
+    if mirror.surface == "aluminium":
         return [("mirror_front", T, {"type": "conductor", "material": FIRST_SURFACE_MATERIAL})]
-    t, ior = mirror_model.glass_thickness_m, mirror_model.glass_ior
+    t, ior = mirror.glass_thickness_m, mirror.glass_ior
     if geom.offset_m + t / ior >= 0:  # the lens would sit inside the glass
         raise InputError(f"mirror.glass_thickness_m = {t}: the glass front face would pass the lens (the "
                          f"mirror plane is {-geom.offset_m * 1000:.2f} mm from it); allowed < "
@@ -295,7 +297,7 @@ def _box(d) -> dict:
 def build_scene_dict(scene, camera, geom, T_world_cam: np.ndarray, T_world_marker: np.ndarray,
                      sensor: dict, textured_planes=None) -> SceneSpec:
     """The Mitsuba dict of ``scene`` with the camera at ``T_world_cam`` (OpenCV, world) and the marker
-    at ``T_world_marker``; ``sensor`` is the sensor entry (see :mod:`mirrorbench.render.sensor`).
+    at ``T_world_marker``; ``sensor`` is the sensor entry (see :mod:`mirrorbench.render.camera_plugin`).
 
     ``textured_planes``: ``[{"name", "image" (uint8 HxW or HxWx3, sRGB), "size_m": (w, h),
     "T_world_plane": 4x4, optional "filter": "nearest"|"bilinear"}]`` (plane frame: x right, y up =
@@ -310,7 +312,7 @@ def build_scene_dict(scene, camera, geom, T_world_cam: np.ndarray, T_world_marke
     d["floor"] = _floor(scene)
 
     # ---- marker
-    marker = scene.marker_model()
+    marker = marker_model(scene)
     ppc = int(scene.marker.px_per_inner_cell)
     half = marker.texture_extent_m(ppc) / 2
     T_marker_rect = _rect_T(np.eye(4), half, half)
@@ -322,7 +324,7 @@ def build_scene_dict(scene, camera, geom, T_world_cam: np.ndarray, T_world_marke
     spec.movables.append(Movable("marker", "marker", T_marker_rect))
 
     # ---- mirror (attached to the camera)
-    mm = scene.mirror_model()
+    mm = mirror_model(scene)
     for key, T_cam_rect, bsdf in mirror_faces(mm, geom):
         d[key] = {"type": "rectangle", "to_world": _xf(T_world_cam @ T_cam_rect), "bsdf": bsdf}
         spec.movables.append(Movable(key, "camera", T_cam_rect, compensate_spawn=True))

@@ -108,8 +108,36 @@ def choose_variant(quiet: bool = False) -> str:
 
 
 def variant_info() -> dict:
+    """``{variant, libllvm, libllvm_reason}``: the chosen variant (set quietly) and its libLLVM."""
     v = choose_variant(quiet=True)
     return {"variant": v, "libllvm": _STATE.get("libllvm"), "libllvm_reason": _STATE.get("libllvm_reason")}
+
+
+def use_variant_in_thread(variant: str) -> None:
+    """Set ``variant`` in the calling thread (Mitsuba's variant is per thread)."""
+    import mitsuba as mi
+
+    if mi.variant() != variant:
+        mi.set_variant(variant)
+
+
+def set_render_threads(n: int) -> None:
+    """Dr.Jit's worker-thread count for this process (rendering on the LLVM variants)."""
+    import drjit as dr
+
+    if dr.thread_count() != n:
+        dr.set_thread_count(n)
+
+
+def write_exr(rgb, path) -> None:
+    """Write linear float32 RGB ``(H, W, 3)`` as OpenEXR at ``path`` (its name must end in .exr:
+    Mitsuba's Bitmap picks the format by the extension; OpenCV's wheel has no EXR)."""
+    import numpy as np
+
+    choose_variant()
+    import mitsuba as mi
+
+    mi.Bitmap(np.ascontiguousarray(rgb, dtype=np.float32), mi.Bitmap.PixelFormat.RGB).write(str(path))
 
 
 def main(argv=None) -> int:

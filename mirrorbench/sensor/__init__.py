@@ -7,21 +7,17 @@ Flat public API::
     H264Link / JPEGLink / make_link / roundtrip / psnr     # the video link
     subframe_times / subframe_poses / row_weights / composite_rows / render_with_motion
     FramePipeline / make_postprocess(scene)  # render_dataset's postprocess hook
-    MotionRenderer / render_realistic_dataset(scene, out_dir)  # + motion blur, writer unchanged
+    MotionRenderer(renderer, blur, exposure)  # + motion blur / rolling shutter around a renderer
 """
 
-# The scene config embeds this package's config sections: load it first (breaks the import cycle).
-import mirrorbench.config  # noqa: F401,I001
-
-from mirrorbench.sensor.config import BlurConfig, SensorConfig, VideoConfig
+from mirrorbench.config.sensor import BlurConfig, SensorConfig, VideoConfig
 from mirrorbench.sensor.isp import SensorPipeline, encode_srgb8, srgb_eotf, srgb_oetf
 from mirrorbench.sensor.motion import (composite_rows, render_with_motion, row_weights, subframe_poses,
                                        subframe_times)
-from mirrorbench.sensor.pipeline import (FramePipeline, MotionRenderer, make_postprocess,
-                                         render_realistic_dataset)
+from mirrorbench.sensor.pipeline import FramePipeline, MotionRenderer, make_postprocess
 from mirrorbench.sensor.video import H264Link, JPEGLink, make_link, psnr, roundtrip
 
 __all__ = ["BlurConfig", "SensorConfig", "VideoConfig", "SensorPipeline", "encode_srgb8", "srgb_oetf",
            "srgb_eotf", "composite_rows", "render_with_motion", "row_weights", "subframe_poses",
-           "subframe_times", "FramePipeline", "MotionRenderer", "make_postprocess", "render_realistic_dataset", "H264Link", "JPEGLink",
+           "subframe_times", "FramePipeline", "MotionRenderer", "make_postprocess", "H264Link", "JPEGLink",
            "make_link", "psnr", "roundtrip"]

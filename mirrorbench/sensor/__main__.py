@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from mirrorbench.sensor.config import VideoConfig
+from mirrorbench.config.sensor import VideoConfig
 from mirrorbench.sensor.video import link_psnr, synthetic_marker_sequence
 
 

@@ -37,7 +37,7 @@ import numpy as np
 
 from mirrorbench import colour as _colour
 from mirrorbench.errors import InputError
-from mirrorbench.sensor.config import SensorConfig
+from mirrorbench.config.sensor import SensorConfig
 
 PLANCK_J_S = 6.62607015e-34
 LIGHT_SPEED_M_S = 299792458.0

@@ -25,7 +25,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from mirrorbench.errors import InputError
-from mirrorbench.sensor.config import BlurConfig
+from mirrorbench.config.sensor import BlurConfig
 from mirrorbench.transforms import make_T
 
 

@@ -42,6 +42,8 @@ import time
 import numpy as np
 
 from mirrorbench.errors import InputError
+from mirrorbench.markers import marker_model
+from mirrorbench.optics import camera_model, camera_mount, mirror_model
 
 #: The regions of :func:`region_masks`, in the order of the table.
 REGIONS = ("lit_floor", "marker_white", "marker_black", "mirror_view")
@@ -118,7 +120,7 @@ def _trace(scene, camera, geom, T_world_cam, T_world_marker, uv, want_lit=True):
     with np.errstate(divide="ignore", invalid="ignore"):
         t_mk = -om[:, 2] / dm[:, 2]
         t_fl = -o[:, 2] / d[:, 2]
-    marker = scene.marker_model()
+    marker = marker_model(scene)
     ppc = int(scene.marker.px_per_inner_cell)
     tex = marker.texture(ppc)
     ext = marker.texture_extent_m(ppc)
@@ -171,13 +173,13 @@ def region_masks(scene, camera=None, T_world_body=None, T_world_marker=None, flo
                  mirror_window_px=(192, 96), edge_margin_px: float = 0.25) -> dict:
     """Boolean (H, W) masks of :data:`REGIONS` for one frame (see the module docstring).
 
-    ``camera`` defaults to ``scene.camera_model()``, the poses to the scene's.
+    ``camera`` defaults to ``camera_model(scene)``, the poses to the scene's.
     """
-    camera = scene.camera_model() if camera is None else camera
+    camera = camera_model(scene) if camera is None else camera
     T_world_body = scene.T_world_body() if T_world_body is None else np.asarray(T_world_body, float)
     T_world_marker = scene.T_world_marker() if T_world_marker is None else np.asarray(T_world_marker, float)
-    mount = scene.camera_mount()
-    geom = scene.mirror_model().geometry(mount)
+    mount = camera_mount(scene)
+    geom = mirror_model(scene).geometry(mount)
     T_world_cam = T_world_body @ mount.T_body_cam
     H, W = camera.height, camera.width
     vs, us = np.mgrid[0:H, 0:W].astype(float)
@@ -203,7 +205,7 @@ def region_masks(scene, camera=None, T_world_body=None, T_world_marker=None, flo
     #    lens blur) in the same class and view.
     kc, lit, mc_, pc = _trace(scene, camera, geom, T_world_cam, T_world_marker, centre[cand])
     p_cam = apply_T(inv_T(T_world_cam), pc)
-    z = np.where(mc_, apply_T(geom.D, p_cam)[:, 2], p_cam[:, 2])
+    z = np.where(mc_, apply_T(geom.reflection_T, p_cam)[:, 2], p_cam[:, 2])
     r = 0.5 * np.nan_to_num(camera.defocus_blur_px(np.where(z > 0, z, 1e9)), nan=0.0)
     half = 0.5 + r + float(edge_margin_px)
     same = lit.copy()
@@ -244,7 +246,7 @@ def sensor_noise_electrons(scene, linear_rgb: np.ndarray, camera=None) -> dict:
     from mirrorbench.sensor.isp import SensorPipeline, dn_per_electron
 
     L = np.nan_to_num(np.maximum(np.asarray(linear_rgb, dtype=np.float64), 0.0))
-    pipe = SensorPipeline(scene.sensor, camera=camera if camera is not None else scene.camera_model())
+    pipe = SensorPipeline(scene.sensor, camera=camera if camera is not None else camera_model(scene))
     V = pipe._vignetting(*L.shape[:2])
     k_e, t, gain = pipe.current_exposure(L.astype(np.float32), V)
     e = L * (V[..., None] if V is not None else 1.0) * k_e

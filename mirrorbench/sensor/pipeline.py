@@ -9,10 +9,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from mirrorbench.sensor.config import SensorConfig, VideoConfig
+from mirrorbench.config.sensor import SensorConfig, VideoConfig
 from mirrorbench.sensor.isp import SensorPipeline
 from mirrorbench.sensor.motion import render_with_motion
 from mirrorbench.sensor.video import make_link
+from mirrorbench.optics import camera_model
 
 
 class FramePipeline:
@@ -51,8 +52,8 @@ class FramePipeline:
 
 def make_postprocess(scene, camera=None) -> FramePipeline:
     """The ``postprocess`` hook for ``scene``: its ``sensor`` and ``video`` sections, seeded by
-    ``render.seed``; ``camera`` defaults to ``scene.camera_model()``."""
-    cam = camera if camera is not None else scene.camera_model()
+    ``render.seed``; ``camera`` defaults to ``camera_model(scene)``."""
+    cam = camera if camera is not None else camera_model(scene)
     return FramePipeline(getattr(scene, "sensor", None), getattr(scene, "video", None), camera=cam,
                          seed=scene.render.seed)
 
@@ -91,24 +92,3 @@ def uses_image_pipeline(scene) -> bool:
     sensor = getattr(scene, "sensor", None) or SensorConfig()
     video = getattr(scene, "video", None) or VideoConfig()
     return bool(sensor.enabled or video.codec != "none" or sensor.blur.enabled)
-
-
-def render_realistic_dataset(scene, out_dir, renderer=None, **kwargs):
-    """``render_dataset`` with the scene's sensor/ISP + video link (postprocess) and motion blur
-    (a :class:`MotionRenderer`). ``kwargs`` go to ``render_dataset``; returns its path."""
-    from mirrorbench.dataset.writer import render_dataset
-
-    own = renderer is None
-    if own:
-        from mirrorbench.render.renderer import Renderer
-
-        renderer = Renderer(scene)
-    pipeline = make_postprocess(scene, camera=renderer.camera)
-    blur = (getattr(scene, "sensor", None) or SensorConfig()).blur
-    wrapped = MotionRenderer(renderer, blur, lambda: pipeline.exposure_time_s)
-    try:
-        return render_dataset(scene, out_dir, postprocess=pipeline, renderer=wrapped, **kwargs)
-    finally:
-        pipeline.close()
-        if own:
-            renderer.close()

@@ -19,7 +19,7 @@ import fractions
 import numpy as np
 
 from mirrorbench.errors import InputError
-from mirrorbench.sensor.config import VideoConfig
+from mirrorbench.config.sensor import VideoConfig
 
 TELLO_STREAM_AREA = 960 * 720
 

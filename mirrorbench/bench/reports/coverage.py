@@ -9,6 +9,7 @@ import numpy as np
 
 from mirrorbench.bench.markdown import fmt, md_table, rerun_line, setup_lines
 from mirrorbench.bench.results import scene_from_info
+from mirrorbench.optics import camera_model, camera_mount, mirror_model
 
 
 def write(info, frames, poses, dets, pts, out):
@@ -28,7 +29,7 @@ def write(info, frames, poses, dets, pts, out):
                      "blind_near_m": bs[0] if bs else math.nan, "blind_far_m": bs[1] if bs else math.nan})
     cdf = pd.DataFrame(rows)
     cdf.to_csv(out / "coverage.csv", index=False, float_format="%.4f")
-    cov_mod.plot_coverage(scene.camera_model(), scene.camera_mount(), scene.mirror_model(), heights_m=heights,
+    cov_mod.plot_coverage(camera_model(scene), camera_mount(scene), mirror_model(scene), heights_m=heights,
                           pitch_deg=scene.rig.pitch_deg, max_distance_m=8.0, path=out / "coverage.png")
     # Cross-check at the rendered points: model view of the centre vs GT vs detection.
     check = []

@@ -18,6 +18,7 @@ from mirrorbench.bench.analysis import frame_outcomes, range_limits
 from mirrorbench.bench.markdown import METHOD_ROWS, fmt, md_table, pvalue, rerun_line, setup_lines
 from mirrorbench.bench.results import camera_of, scene_from_info
 from mirrorbench.errors import InputError
+from mirrorbench.markers import marker_model
 
 X = "rig.distance_m"
 #: Bootstrap replicates per limit (fixed seed: the report rebuilds byte for byte).
@@ -146,7 +147,7 @@ def _paper_lines(info, rng, thr) -> list[str]:
         p_min = CRAParams().perimeter_min_px * width / 960.0
         sq = p_min / 4.0
         d_floor = cam.fx * side / sq
-        mk = scene.marker_model()
+        mk = marker_model(scene)
         sheet = mk.sheet_side_m / mk.side_m
         L.append("")
         L.append(("CRA does not extend the range here (the two intervals overlap). " if overlap else

@@ -134,15 +134,15 @@ def _crops_from_datasets(info, variants, distance_cm, half):
 
 def _settings_lines(info, variants) -> list[str]:
     """The effects' settings, read from the variants' scenes in run.json, each with its documented
-    meaning and source (the config fields' docs: ``mirrorbench/sensor/config.py``,
+    meaning and source (the config fields' docs: ``mirrorbench/config/sensor.py``,
     ``mirrorbench/config/scene.py``)."""
     from mirrorbench.config.scene import LightingConfig
-    from mirrorbench.sensor.config import BlurConfig, SensorConfig, VideoConfig
+    from mirrorbench.config.sensor import BlurConfig, SensorConfig, VideoConfig
 
     vs = info.get("variant_scenes") or {}
     pick = lambda pred: next((v for v in variants if v in vs and pred(vs[v])), None)  # noqa: E731
     L = ["**Settings** (SI units; each field's meaning and source as documented in "
-         "`mirrorbench/sensor/config.py`, `mirrorbench/config/scene.py` and `mirrorbench/optics/camera.py`):", ""]
+         "`mirrorbench/config/sensor.py`, `mirrorbench/config/scene.py` and `mirrorbench/config/tello.py`):", ""]
     lens = pick(lambda s: (s["camera"].get("aperture_radius_m") or 0) > 0)
     if lens:
         base, recorded = camera_of(info)

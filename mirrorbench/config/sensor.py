@@ -14,7 +14,7 @@ Sources
   selects 1-5 Mbit/s or auto. Community drivers (TelloPy, DJI Tello-Python) request an IDR frame
   (command 0x25) to resync, so the stream uses a short GOP; we assume 1 s (30 frames).
 - Lens and pixels: f = 1.98 mm at f/2.2 (assumed from EXIF), native pitch 1.065 um, the stream a
-  central crop binned 2.03x: 4.11 native pixels per stream pixel (``mirrorbench.optics.camera``,
+  central crop binned 2.03x: 4.11 native pixels per stream pixel (``mirrorbench.config.tello``,
   derived from fx and the facts of real Tello photos).
 - The Tello's sensor itself is not published; its pixels (1.065 um) are smaller than the
   OV5647's (1.4 um). ASSUMPTION: the OV5647's full well per unit area (4.3 ke- / 1.96 um^2 =
@@ -33,7 +33,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from mirrorbench.config.schema import spec
-from mirrorbench.optics.camera import TELLO_NATIVE_PIXEL_PITCH_M, TELLO_NATIVE_PIXELS_PER_STREAM_PIXEL
+from mirrorbench.config.tello import TELLO_NATIVE_PIXEL_PITCH_M, TELLO_NATIVE_PIXELS_PER_STREAM_PIXEL
 
 #: cd/m^2 per linear render unit (per channel) for white light (see the module docstring).
 LUMINANCE_PER_UNIT_CD_M2 = 683.0 * 106.7 / 100.0
@@ -116,7 +116,7 @@ class SensorConfig:
     lens_transmission: float = spec(0.9, lo=0.01, hi=1.0)
     quantum_efficiency: float = spec(0.5, lo=0.01, hi=1.0, doc="incl. the colour filter")
     pixel_pitch_m: float = spec(TELLO_NATIVE_PIXEL_PITCH_M, lo=1e-7, hi=1e-4,
-                                doc="native pixel pitch (1.98 mm / 1860 px, optics.camera)")
+                                doc="native pixel pitch (1.98 mm / 1860 px, config.tello)")
     wavelength_m: float = spec(550e-9, lo=300e-9, hi=1100e-9, doc="photon energy hc/lambda per channel")
     blur: BlurConfig = field(default_factory=BlurConfig)
 

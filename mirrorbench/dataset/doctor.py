@@ -1,6 +1,9 @@
 """``mirrorbench doctor``: the rendering environment, the camera's derived lens and sensor, a
 one-frame timing of the Table 1 scene and its noise budget (render noise vs the sensor's, per
-region, at the scene's default spp)."""
+region, at the scene's default spp).
+
+It sits at the dataset stage: it renders (render), prints the sensor's derived numbers and its
+noise budget (sensor), the stages it reads from."""
 
 from __future__ import annotations
 
@@ -79,9 +82,9 @@ def doctor(args) -> int:
 
 
 def _print_camera() -> None:
-    """The Tello preset's derived lens and sensor (optics.camera, sensor.config)."""
+    """The Tello preset's derived lens and sensor (config.tello, config.sensor)."""
     from mirrorbench.optics.camera import tello_lens_summary
-    from mirrorbench.sensor.config import SensorConfig
+    from mirrorbench.config.sensor import SensorConfig
     from mirrorbench.sensor.isp import effective_full_well_e, effective_read_noise_e, radiometric_e_per_s
 
     t = tello_lens_summary()

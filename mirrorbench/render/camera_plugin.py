@@ -6,8 +6,8 @@ The ONE place where OpenCV and Mitsuba camera frames meet:
 - Mitsuba camera frame (a sensor's local frame, mapped to the world by its ``to_world``):
   x left, y up, z forward.
 
-So ``p_mitsuba = MI_FROM_CV @ p_opencv`` with ``MI_FROM_CV = diag(-1, -1, 1)`` (its own inverse),
-and a sensor placed with the OpenCV pose ``T_world_cam`` has ``to_world = T_world_cam @ MI_FROM_CV``.
+So ``p_mitsuba = T_MITSUBA_OPENCV @ p_opencv`` with ``T_MITSUBA_OPENCV = diag(-1, -1, 1)`` (its own inverse),
+and a sensor placed with the OpenCV pose ``T_world_cam`` has ``to_world = T_world_cam @ T_MITSUBA_OPENCV``.
 :func:`to_world_from_T_world_cam` and :func:`T_world_cam_from_to_world` are the only converters.
 
 Pixels: OpenCV convention, pixel ``i`` has its centre at ``u = i``. Mitsuba hands a sensor a film
@@ -35,7 +35,7 @@ import numpy as np
 from mirrorbench.render.variant import choose_variant
 
 #: OpenCV camera coordinates -> Mitsuba camera coordinates (x and y flip). An involution.
-MI_FROM_CV = np.diag([-1.0, -1.0, 1.0, 1.0])
+T_MITSUBA_OPENCV = np.diag([-1.0, -1.0, 1.0, 1.0])
 
 PLUGIN_NAME = "mirrorbench_camera"
 #: Fixed-point iterations of the undistortion (10 leave < 1e-3 px at the Tello's corners).
@@ -48,12 +48,12 @@ _REGISTERED: dict = {}
 
 def to_world_from_T_world_cam(T_world_cam: np.ndarray) -> np.ndarray:
     """Mitsuba sensor ``to_world`` (4x4) for a camera whose OpenCV pose in the world is ``T_world_cam``."""
-    return np.asarray(T_world_cam, dtype=float) @ MI_FROM_CV
+    return np.asarray(T_world_cam, dtype=float) @ T_MITSUBA_OPENCV
 
 
 def T_world_cam_from_to_world(to_world: np.ndarray) -> np.ndarray:
     """OpenCV camera pose ``T_world_cam`` (4x4) from a Mitsuba sensor ``to_world``."""
-    return np.asarray(to_world, dtype=float) @ MI_FROM_CV
+    return np.asarray(to_world, dtype=float) @ T_MITSUBA_OPENCV
 
 
 def sensor_dict(camera, T_world_cam: np.ndarray, near_clip_m: float = DEFAULT_NEAR_CLIP_M,
@@ -192,7 +192,7 @@ def _make_sensor_class():
             o_cv, d_cv = self._local_ray(position_sample, aperture_sample)
             inv_z = dr.rcp(d_cv.z)
             o_cv = o_cv + d_cv * (self.near_clip * inv_z)
-            # OpenCV -> Mitsuba camera frame (MI_FROM_CV), then Mitsuba's to_world.
+            # OpenCV -> Mitsuba camera frame (T_MITSUBA_OPENCV), then Mitsuba's to_world.
             o_mi = mi.Point3f(-o_cv.x, -o_cv.y, o_cv.z)
             d_mi = mi.Vector3f(-d_cv.x, -d_cv.y, d_cv.z)
             ray = mi.Ray3f(self.to_world @ o_mi, dr.normalize(self.to_world @ d_mi),
