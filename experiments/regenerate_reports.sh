@@ -2,9 +2,24 @@
 # Rebuild every committed report under reports/ from the current code, one experiment after the
 # other, with no cached dataset reused across code versions (every run.json then records the same
 # dataset_code_hash and reuse_stale = false). Usage: experiments/regenerate_reports.sh [NAME ...]
-# (default: all, cheapest first). Writes a timing log to reports/regenerate.log.
+# (default: all, cheapest first; --parallel: four streams side by side). Writes a timing log to
+# reports/regenerate.log.
+# --parallel: the four long runs side by side from the start, each followed by shorter ones
+# (table1, spp_convergence, realism and landing are each most of an hour on 2 cores: the critical path).
 set -euo pipefail
 cd "$(dirname "$0")/.."
+if [ "${1:-}" = "--parallel" ]; then
+  streams=("table1 coverage calibration_mismatch" "spp_convergence pose_accuracy"
+           "realism outer_inner" "landing range calibration")
+  pids=()
+  for s in "${streams[@]}"; do
+    # shellcheck disable=SC2086
+    "$0" $s & pids+=($!)
+  done
+  rc=0
+  for p in "${pids[@]}"; do wait "$p" || rc=1; done
+  exit $rc
+fi
 MB=${MB:-.venv/bin/mirrorbench}
 ALL=(coverage pose_accuracy calibration_mismatch table1 outer_inner calibration spp_convergence range realism landing)
 names=("$@"); [ ${#names[@]} -eq 0 ] && names=("${ALL[@]}")
