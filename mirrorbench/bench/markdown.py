@@ -8,7 +8,7 @@ from __future__ import annotations
 import math
 import os
 
-#: Report label of each detector name.
+#: Report label of each detector name (README tables and plot legends).
 METHOD_ROWS = {"opencv+cra": "OpenCV + CRA", "opencv": "OpenCV", "opencv+cra_authors": "OpenCV + CRA (authors)",
                "cra": "CRA", "gt": "GT corners"}
 

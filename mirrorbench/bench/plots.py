@@ -7,10 +7,10 @@ from pathlib import Path
 
 import numpy as np
 
+from mirrorbench.bench.markdown import METHOD_ROWS
+
 COLOURS = {"opencv+cra": "tab:blue", "opencv": "tab:orange", "opencv+cra_authors": "tab:purple", "cra": "tab:green",
            "gt": "tab:gray"}
-LABELS = {"opencv+cra": "OpenCV + CRA", "opencv": "OpenCV", "opencv+cra_authors": "OpenCV + CRA (authors)",
-          "cra": "CRA alone", "gt": "exact GT corners"}
 
 
 def _plt():
@@ -60,7 +60,7 @@ def rate_vs(points, x_col: str, x_label: str, path: Path, y: str = "detection_ra
     for det, g in points.groupby("detector", sort=False):
         g = g.sort_values(x_col)
         x = g[x_col].to_numpy() * x_scale
-        ax.plot(x, g[y], "o-", color=COLOURS.get(det), label=LABELS.get(det, det))
+        ax.plot(x, g[y], "o-", color=COLOURS.get(det), label=METHOD_ROWS.get(det, det))
         if ci and y == "detection_rate":
             ax.fill_between(x, g["rate_ci_lo"], g["rate_ci_hi"], color=COLOURS.get(det), alpha=0.15,
                             linewidth=0)
@@ -154,7 +154,6 @@ VARIANT_COLOURS = ("k", "tab:purple", "tab:red", "tab:orange", "tab:brown", "tab
 
 def realism_rates(long, path: Path, variants, detectors):
     """Detection rate vs distance, one panel per detector, one line per variant."""
-    from mirrorbench.bench.markdown import METHOD_ROWS
 
     plt = _plt()
     fig, axes = plt.subplots(1, len(detectors), figsize=(6.0 * len(detectors), 5.0), sharey=True, squeeze=False)
@@ -201,7 +200,7 @@ def range_rate(points, fits, x_col: str, x_label: str, path: Path, level: float,
         g = g.sort_values(x_col)
         x = g[x_col].to_numpy(float)
         c = COLOURS.get(det)
-        ax.plot(x, g["detection_rate"], "o", ms=4, color=c, label=LABELS.get(det, det))
+        ax.plot(x, g["detection_rate"], "o", ms=4, color=c, label=METHOD_ROWS.get(det, det))
         ax.fill_between(x, g["rate_ci_lo"], g["rate_ci_hi"], color=c, alpha=0.15, linewidth=0)
         r = fit_by.get(det)
         if r is None:
@@ -210,7 +209,7 @@ def range_rate(points, fits, x_col: str, x_label: str, path: Path, level: float,
             xs = np.linspace(x.min(), x.max(), 300)
             d50 = r["max_distance_m"] - math.log(1 / level - 1) / r["slope_per_m"]
             ax.plot(xs, 1 / (1 + np.exp(r["slope_per_m"] * (xs - d50))), "--", color=c, lw=1.2,
-                    label=f"{LABELS.get(det, det)}: logistic fit")
+                    label=f"{METHOD_ROWS.get(det, det)}: logistic fit")
         if r["method"] in ("logistic", "separated"):
             y = level + (k - 0.5) * 0.04
             ax.errorbar([r["max_distance_m"]], [y], xerr=[[r["max_distance_m"] - r["max_distance_ci_lo_m"]],
@@ -244,12 +243,12 @@ def paired_rates(table, x_col: str, x_label: str, path: Path, label_a: str, labe
         for dx, pre, mk, lab in ((-0.008 * span, "rate_a", "o", label_a), (0.008 * span, "rate_b", "s", label_b)):
             ax0.errorbar(x + dx, g[pre], yerr=[g[pre] - g[f"{pre}_lo"], g[f"{pre}_hi"] - g[pre]], fmt=mk,
                          color=c, mfc="none" if pre == "rate_b" else c, capsize=3, ms=5,
-                         label=f"{LABELS.get(det, det)}, {lab}")
+                         label=f"{METHOD_ROWS.get(det, det)}, {lab}")
         ok = g["err_n"] > 0
         ax1.errorbar(x[ok], g.loc[ok, "err_median_diff"],
                      yerr=[g.loc[ok, "err_median_diff"] - g.loc[ok, "err_diff_lo"],
                            g.loc[ok, "err_diff_hi"] - g.loc[ok, "err_median_diff"]],
-                     fmt="o", color=c, capsize=3, label=LABELS.get(det, det))
+                     fmt="o", color=c, capsize=3, label=METHOD_ROWS.get(det, det))
     ax0.set_xlabel(x_label)
     ax0.set_ylabel("detection rate (95 % Wilson CI)")
     ax0.set_ylim(-0.03, 1.03)
