@@ -89,10 +89,10 @@ def project_to_so3(M: np.ndarray) -> np.ndarray:
     return U @ D @ Vt
 
 
-def T_body_cam_mounted(lens_position_m, pitch_deg: float, roll_deg: float = 0.0,
+def T_body_cam_mounted(lens_position_m, tilt_down_deg: float, roll_deg: float = 0.0,
                        yaw_deg: float = 0.0) -> np.ndarray:
     """4x4 ``T_body_cam`` of a camera mounted at ``lens_position_m`` (body FRD, m) whose optical
-    axis is turned ``pitch_deg`` DOWN from the body x axis (then rolled and yawed, degrees)."""
-    R = (rot_z(math.radians(yaw_deg)) @ rot_y(-math.radians(pitch_deg))
+    axis is turned ``tilt_down_deg`` down from the body x axis (then rolled and yawed, degrees)."""
+    R = (rot_z(math.radians(yaw_deg)) @ rot_y(-math.radians(tilt_down_deg))
          @ rot_x(math.radians(roll_deg)) @ R_BODY_CAM_LEVEL)
     return make_T(R, lens_position_m)

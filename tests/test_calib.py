@@ -202,7 +202,7 @@ def test_the_committed_study_config_drives_the_hand_eye_runs_with_integer_seeds(
     class ExactBoard(report._HandEyeBench):
         def __init__(self, st):  # no renderer: the board poses are the sequence's own
             self.st, self.frames, self._cache = st, 0, {}
-            self.mount = CameraMount(pitch_deg=st.true_pitch_deg, roll_deg=st.true_roll_deg)
+            self.mount = CameraMount(tilt_down_deg=st.true_pitch_deg, roll_deg=st.true_roll_deg)
             self.renderer = type("NoRenderer", (), {"close": lambda self: None})()
 
         def board_poses(self, seq, key):

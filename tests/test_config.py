@@ -100,3 +100,41 @@ def test_schema_list_of_int_fields_hold_ints_and_name_the_bad_item():
         build(Study, {"seeds": [True]}, "study.toml")
     with pytest.raises(ConfigError, match=r"seeds\[0\]"):
         build(Study, {"seeds": [11]}, "study.toml")
+
+
+def test_old_mount_pitch_name_is_refused_with_the_new_one(tmp_path):
+    p = tmp_path / "old.toml"
+    p.write_text((ROOT / "scenes" / "table1_indoor.toml").read_text().replace("tilt_down_deg = 10.0", "pitch_deg = 10.0"))
+    with pytest.raises(ConfigError) as e:
+        load_scene(p)
+    msg = str(e.value)
+    assert str(p) in msg and "mount.pitch_deg" in msg and "mount.tilt_down_deg" in msg
+
+
+def test_old_evaluate_name_is_refused_with_the_new_one(tmp_path):
+    from mirrorbench.bench.experiment import load_experiment
+
+    src = (ROOT / "experiments" / "calibration_mismatch.toml").read_text()
+    assert "mount_tilt_down_deg = 0.5" in src
+    p = tmp_path / "old.toml"
+    p.write_text(src.replace("mount_tilt_down_deg = 0.5", "mount_pitch_deg = 0.5").replace(
+        'scene = "../scenes/', f'scene = "{ROOT}/scenes/'))
+    with pytest.raises(ConfigError, match=r"evaluate\.mount_pitch_deg.*evaluate\.mount_tilt_down_deg"):
+        load_experiment(p)
+
+
+def test_run_info_written_before_the_rename_is_upgraded():
+    from mirrorbench.bench.results import upgrade_run_info
+    from mirrorbench.config.schema import to_dict
+
+    scene = load_scene(ROOT / "scenes" / "table1_indoor.toml", ["mount.tilt_down_deg=12.5"])
+    old = to_dict(scene)
+    old["mount"]["pitch_deg"] = old["mount"].pop("tilt_down_deg")  # what an earlier version wrote
+    old.pop("source", None)
+    info = upgrade_run_info({"scene": old, "experiment": {"name": "x", "evaluate": {"mount_pitch_deg": 0.5}}})
+    assert info["scene"]["mount"]["tilt_down_deg"] == 12.5 and "pitch_deg" not in info["scene"]["mount"]
+    assert info["experiment"]["evaluate"] == {"mount_tilt_down_deg": 0.5}
+    assert old["mount"]["pitch_deg"] == 12.5  # the caller's dict is left as it was
+    assert np.allclose(scene_from_dict(info["scene"]).T_body_cam(), scene.T_body_cam())
+    # the body pitch of the rig keeps its name: it is a different angle (nose up)
+    assert info["scene"]["rig"]["pitch_deg"] == scene.rig.pitch_deg

@@ -40,7 +40,7 @@ def test_save_load_roundtrip(tmp_path, suffix):
 
 
 def test_yaml_with_R_and_t(tmp_path):
-    R = rot_y(-0.3) @ CameraMount(pitch_deg=0).T_body_cam[:3, :3]
+    R = rot_y(-0.3) @ CameraMount(tilt_down_deg=0).T_body_cam[:3, :3]
     t = np.array([[0.03], [0.0], [0.01]])
     p = tmp_path / "cam_imu.yaml"
     fs = cv2.FileStorage(str(p), cv2.FILE_STORAGE_WRITE)
@@ -53,19 +53,20 @@ def test_yaml_with_R_and_t(tmp_path):
 
 def test_toml_mount_fields(tmp_path):
     p = tmp_path / "mount.toml"
-    p.write_text("[mount]\npitch_deg = 12.0\nlens_position_m = [0.05, 0.0, 0.01]\n")
+    p.write_text("[mount]\ntilt_down_deg = 12.0\nlens_position_m = [0.05, 0.0, 0.01]\n")
     T = load_extrinsic(p)
     axis_body = T[:3, :3] @ np.array([0.0, 0.0, 1.0])
     assert math.degrees(math.atan2(axis_body[2], axis_body[0])) == pytest.approx(12.0)
     assert np.allclose(T[:3, 3], [0.05, 0.0, 0.01])
-    p.write_text("pitch_deg = 8.0\n")  # top-level fields work too
-    assert np.allclose(load_extrinsic(p), CameraMount(pitch_deg=8.0).T_body_cam)
+    p.write_text("tilt_down_deg = 8.0\n")  # top-level fields work too
+    assert np.allclose(load_extrinsic(p), CameraMount(tilt_down_deg=8.0).T_body_cam)
 
 
 @pytest.mark.parametrize("name, text, field", [
     ("a.toml", "T_body_cam = [[1, 0, 0], [0, 1, 0], [0, 0, 1]]\n", "T_body_cam"),
     ("b.toml", "T_body_cam = [[2,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]]\n", "T_body_cam"),
-    ("c.toml", "[mount]\npitch_deg = 120.0\n", "mount.pitch_deg"),
+    ("c.toml", "[mount]\ntilt_down_deg = 120.0\n", "mount.tilt_down_deg"),
+    ("c2.toml", "[mount]\npitch_deg = 12.0\n", "mount.pitch_deg"),  # the old name: refused, naming the new one
     ("d.toml", "[mount]\ntilt = 1.0\n", "mount.tilt"),
     ("e.toml", "x = = 1\n", "(syntax)"),
     ("f.toml", "", "T_body_cam"),

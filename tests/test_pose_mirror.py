@@ -59,8 +59,8 @@ def test_mirror_view_recovers_real_pose(conversion, method, which):
 
 @pytest.mark.parametrize("mount, mirror", [
     (CameraMount(), MirrorModel()),
-    (CameraMount(pitch_deg=5.0, roll_deg=3.0, yaw_deg=-4.0), MirrorModel(tilt_deg=35.0, edge_height_m=0.004)),
-    (CameraMount(pitch_deg=15.0, yaw_deg=6.0), MirrorModel(tilt_deg=25.0, edge_distance_m=0.015)),
+    (CameraMount(tilt_down_deg=5.0, roll_deg=3.0, yaw_deg=-4.0), MirrorModel(tilt_deg=35.0, edge_height_m=0.004)),
+    (CameraMount(tilt_down_deg=15.0, yaw_deg=6.0), MirrorModel(tilt_deg=25.0, edge_distance_m=0.015)),
 ])
 def test_both_conversions_agree(mount, mirror):
     """Any proper virtual pose converts to the same real pose both ways, and the noise-free

@@ -95,7 +95,7 @@ def test_gate_accepts_a_validated_file_and_refuses_edited_foreign_failed_or_othe
     with pytest.raises(ConfigError, match="rig.mirror_sha256"):
         gate(good, sc.with_overrides({"mirror.tilt_deg": 32.0}))
     with pytest.raises(ConfigError, match="rig.T_body_cam"):
-        gate(good, sc.with_overrides({"mount.pitch_deg": 10.5}))
+        gate(good, sc.with_overrides({"mount.tilt_down_deg": 10.5}))
     with pytest.raises(ConfigError, match="no such file"):
         gate(tmp_path / "missing.toml", sc)
 

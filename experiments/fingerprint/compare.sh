@@ -12,6 +12,10 @@ A="$1"; B="$2"
 [[ -d "$A" ]] && A="$A/SHA256SUMS"
 [[ -d "$B" ]] && B="$B/SHA256SUMS"
 for f in "$A" "$B"; do [[ -f "$f" ]] || { echo "compare: no such file: $f" >&2; exit 2; }; done
+for f in "$A" "$B"; do
+    failed="$(dirname "$f")/FAILED"
+    [[ -f "$failed" ]] && { echo "compare: $(dirname "$f") is incomplete, its steps failed: $(tr '\n' ' ' < "$failed")" >&2; exit 2; }
+done
 
 awk '
     FNR == 1 { side++ }

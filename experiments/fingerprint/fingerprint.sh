@@ -18,7 +18,8 @@ fi
 HERE="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
 REPO="$(cd "$1" && pwd)" || { echo "fingerprint: no such checkout: $1" >&2; exit 2; }
 OUT="$2"
-PY="$(realpath "${FP_PYTHON:-$HERE/../../.venv/bin/python}")"
+PY="${FP_PYTHON:-$HERE/../../.venv/bin/python}"
+PY="$(cd "$(dirname "$PY")" && pwd)/$(basename "$PY")"   # absolute, but not through the venv's symlink
 
 # OUTDIR: created fresh; an earlier fingerprint there (marker file) is replaced, anything else refused.
 if [[ -e "$OUT" ]]; then
@@ -63,6 +64,8 @@ esac
 
 MB=("$PY" -m mirrorbench.cli)
 S="$REPO/scenes"
+# the mount's tilt-down field (renamed from pitch_deg): whichever the checkout under test knows
+MOUNT_TILT=pitch_deg; grep -q "tilt_down_deg" "$REPO/mirrorbench/config/scene.py" && MOUNT_TILT=tilt_down_deg
 TINY=(--frames 2 --spp 4 --set camera.scale=0.25 --no-progress)   # 240x180, 4 spp (= 4^k: thread-count independent)
 
 step() {  # step NAME CMD...   (log: logs/NAME.log, with the command and its exit code)
@@ -95,7 +98,7 @@ step render_realistic "${MB[@]}" render "$S/table1_indoor.toml" --out "$OUT/rend
     --set motion.jitter_position_m=0.001 --set motion.jitter_angle_deg=0.05
 # 1e. non-default camera mount pitch and mirror tilt (and distance, edge height), jittered poses
 step render_mount_mirror "${MB[@]}" render "$S/table1_indoor.toml" --out "$OUT/render/mount_mirror" \
-    "${TINY[@]}" --seed 3 --set mount.pitch_deg=14.0 --set mirror.tilt_deg=33.5 \
+    "${TINY[@]}" --seed 3 --set "mount.$MOUNT_TILT=14.0" --set mirror.tilt_deg=33.5 \
     --set mirror.edge_height_m=0.002 --set rig.distance_m=2.6 \
     --set motion.jitter_position_m=0.002 --set motion.jitter_angle_deg=0.1
 # 1f. the other sensor switches: outdoor through the sensor (auto exposure on sunlight) with the Bayer
@@ -125,6 +128,7 @@ echo "finished $(date -u +%FT%TZ) ($(( $(date +%s) - T0 )) s)" >> "$OUT/_meta/in
     || { cat "$OUT/_meta/normalise.log" >&2; FAILED+=("normalise"); }
 echo "fingerprint: $(wc -l < "$OUT/SHA256SUMS") entries in $OUT/SHA256SUMS, $(( $(date +%s) - T0 )) s"
 if (( ${#FAILED[@]} )); then
+    printf '%s\n' "${FAILED[@]}" > "$OUT/FAILED"   # compare.sh refuses an incomplete fingerprint
     printf 'fingerprint: FAILED step: %s\n' "${FAILED[@]}" >&2
     exit 1
 fi

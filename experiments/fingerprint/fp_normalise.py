@@ -79,7 +79,9 @@ class Paths:
 
     def __init__(self, repo: Path, out: Path):
         pairs = []
-        for p, tag in ((repo, "<REPO>"), (out, "<OUT>")):
+        # the interpreter's environment (a checkout's .venv, or the one borrowed for an old checkout)
+        venv = Path(sys.prefix)
+        for p, tag in ((venv, "<VENV>"), (repo, "<REPO>"), (out, "<OUT>")):
             for v in {str(p), os.path.realpath(p)}:
                 pairs.append((v.rstrip("/"), tag))
         self.pairs = sorted(pairs, key=lambda kv: -len(kv[0]))

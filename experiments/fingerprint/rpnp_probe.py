@@ -195,7 +195,8 @@ def main(out: Path) -> int:
     # ---------------------------------------------------------------- E: through the mirror
     geom = None
     try:
-        geom = MirrorModel(tilt_deg=30.0).geometry(CameraMount(pitch_deg=10.0))
+        # the mount tilted 10 deg down, positionally (the field was renamed pitch_deg -> tilt_down_deg)
+        geom = MirrorModel(tilt_deg=30.0).geometry(CameraMount((0.04, 0.0, 0.0), 10.0))
     except Exception as e:  # noqa: BLE001
         print(f"rpnp_probe: mirror geometry unavailable: {e}", file=sys.stderr)
     G = np.diag([1.0, -1.0, 1.0])

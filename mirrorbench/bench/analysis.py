@@ -38,7 +38,7 @@ def table1_geometry_search(scene, distances_m, pitches, tilts, heights):
     for h in heights:
         for p in pitches:
             for t in tilts:
-                sc = scene.with_overrides({"mount.pitch_deg": float(p), "mirror.tilt_deg": float(t),
+                sc = scene.with_overrides({"mount.tilt_down_deg": float(p), "mirror.tilt_deg": float(t),
                                            "rig.height_m": float(h), "rig.distance_m": 0.0})
                 mount = camera_mount(sc)
                 geom = mirror_model(sc).geometry(mount)

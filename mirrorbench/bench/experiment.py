@@ -36,6 +36,7 @@ import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import ClassVar
 
 from mirrorbench.config.schema import apply_overrides, build, read_toml, spec
 from mirrorbench.config.scene import Scene, load_scene, scene_from_dict
@@ -57,6 +58,9 @@ class EvaluateConfig:
     """Calibration-mismatch mode: the model the EVALUATOR uses (detector split, pose solver,
     mirror conversion, body frame), perturbed from the true one used to render."""
 
+    RENAMED_FIELDS: ClassVar[dict] = {
+        "mount_pitch_deg": ("mount_tilt_down_deg", "as the scene's mount.tilt_down_deg: positive turns the camera down")}
+
     fx_rel: float = spec(0.0, lo=-0.5, hi=0.5, doc="relative focal-length error (0.01 = +1 %)")
     fy_rel: float = spec(0.0, lo=-0.5, hi=0.5, doc="relative fy error; fx_rel applies to both if fy_rel is 0")
     cx_px: float = spec(0.0, lo=-200.0, hi=200.0, doc="principal point x offset, pixels")
@@ -64,12 +68,12 @@ class EvaluateConfig:
     dist_delta: list = spec([0.0, 0.0, 0.0, 0.0, 0.0], length=5, lo=-10.0, hi=10.0,
                             doc="added to (k1 k2 p1 p2 k3)")
     mirror_tilt_deg: float = spec(0.0, lo=-20.0, hi=20.0, doc="mirror tilt error, degrees")
-    mount_pitch_deg: float = spec(0.0, lo=-20.0, hi=20.0, doc="camera pitch (extrinsic) error, degrees")
+    mount_tilt_down_deg: float = spec(0.0, lo=-20.0, hi=20.0, doc="camera tilt-down (extrinsic) error, degrees")
 
     @property
     def is_exact(self) -> bool:
         return all(v == 0 for v in (self.fx_rel, self.fy_rel, self.cx_px, self.cy_px,
-                                    self.mirror_tilt_deg, self.mount_pitch_deg)) and not any(self.dist_delta)
+                                    self.mirror_tilt_deg, self.mount_tilt_down_deg)) and not any(self.dist_delta)
 
 
 @dataclass(frozen=True)

@@ -84,7 +84,7 @@ def setup_lines(info, pts=None):
                         if info["sweep_keys"] else "none") + ".",
         f"- {info['frames_per_point']} frames per point, {info['spp']} samples per pixel, seed {info['seed']}; "
         f"camera preset `{cam['preset']}` at scale {cam['scale']:g}; rig height {sc['rig']['height_m']*100:g} cm, "
-        f"camera pitch {sc['mount']['pitch_deg']:g} deg down, mirror tilt {sc['mirror']['tilt_deg']:g} deg; "
+        f"camera pitch {sc['mount']['tilt_down_deg']:g} deg down, mirror tilt {sc['mirror']['tilt_deg']:g} deg; "
         f"marker {sc['marker']['side_m']*100:g} cm; hover jitter {sc['motion']['jitter_position_m']*1000:g} mm / "
         f"{sc['motion']['jitter_angle_deg']:g} deg (1 sigma).",
         f"- Detectors: {', '.join(METHOD_ROWS.get(d, d) for d in e['detectors'])}; solvers: {', '.join(e['solvers'])} "

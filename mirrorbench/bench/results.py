@@ -26,7 +26,21 @@ def load_results(out_dir):
         dets = pd.read_parquet(d / "detections.parquet") if (d / "detections.parquet").is_file() else pd.DataFrame()
     except Exception as e:  # corrupt file
         raise InputError(f"{d}: cannot read the result tables ({e})") from None
-    return info, frames, poses, dets
+    return upgrade_run_info(info), frames, poses, dets
+
+
+def upgrade_run_info(info: dict) -> dict:
+    """``run.json`` with the scene and experiment fields an earlier version wrote under old names
+    under their new ones (``config.schema.upgrade_renamed``), so its report still rebuilds."""
+    from mirrorbench.bench.experiment import Experiment
+    from mirrorbench.config.scene import Scene
+    from mirrorbench.config.schema import upgrade_renamed
+
+    info = dict(info)
+    for key, cls in (("scene", Scene), ("experiment", Experiment)):
+        if isinstance(info.get(key), dict):
+            info[key] = upgrade_renamed(cls, info[key])
+    return info
 
 
 def point_summary(info, frames):

@@ -78,7 +78,7 @@ def evaluation_models(scene, evaluate):
             cx=cam.cx + evaluate.cx_px, cy=cam.cy + evaluate.cy_px,
             dist=tuple(np.asarray(cam.dist) + np.asarray(evaluate.dist_delta)))
         mirror = dataclasses.replace(mirror, tilt_deg=mirror.tilt_deg + evaluate.mirror_tilt_deg)
-        mount = dataclasses.replace(mount, pitch_deg=mount.pitch_deg + evaluate.mount_pitch_deg)
+        mount = dataclasses.replace(mount, tilt_down_deg=mount.tilt_down_deg + evaluate.mount_tilt_down_deg)
     return cam, mirror.geometry(mount), mount.T_body_cam
 
 

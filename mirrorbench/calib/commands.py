@@ -23,7 +23,7 @@ def register(subparsers) -> None:
     h.add_argument("--no-drift", action="store_true", help="do not fit the IMU yaw drift")
     h.add_argument("--scale", type=float, default=0.25, help="--simulate: render resolution factor")
     h.add_argument("--spp", type=int, default=16, help="--simulate: samples per pixel")
-    h.add_argument("--pitch-deg", type=float, default=10.7, help="--simulate: true camera pitch")
+    h.add_argument("--pitch-deg", type=float, default=10.7, help="--simulate: true camera tilt down (the mount's tilt_down_deg)")
     h.add_argument("--roll-deg", type=float, default=0.5, help="--simulate: true camera roll")
     h.set_defaults(func=_handeye)
 
@@ -66,7 +66,7 @@ def _handeye(args) -> int:
         from mirrorbench.calib.simulate import write_handeye_session
         from mirrorbench.optics.mirror import CameraMount
 
-        cfg = SequenceConfig(mount_true=CameraMount(pitch_deg=args.pitch_deg, roll_deg=args.roll_deg))
+        cfg = SequenceConfig(mount_true=CameraMount(tilt_down_deg=args.pitch_deg, roll_deg=args.roll_deg))
         write_handeye_session(d, cfg, seed=args.seed, scale=args.scale, spp=args.spp)
     out = run_handeye_folder(d, method=args.method, out_dir=args.out, skip_missing=args.skip_missing,
                              drift=not args.no_drift)

@@ -56,7 +56,7 @@ class SequenceConfig:
     ``jitter_deg``: per-hold random offset of each pose (1 sigma) so repeats are not identical.
     """
 
-    mount_true: CameraMount = CameraMount(pitch_deg=10.7, roll_deg=0.5)
+    mount_true: CameraMount = CameraMount(tilt_down_deg=10.7, roll_deg=0.5)
     mount_nominal: CameraMount = CameraMount()
     board: Checkerboard = Checkerboard()
     board_centre_m: tuple = (0.0, 0.0, 1.2)

@@ -70,7 +70,7 @@ def write_handeye_session(out_dir, cfg: SequenceConfig = SequenceConfig(), seed:
     seq = generate_sequence(cfg, seed=seed)
     m = cfg.mount_true
     scene = load_scene(scene_path, [f"camera.scale={scale}", "mirror.enabled=false", MARKER_AWAY,
-                                    f"mount.pitch_deg={m.pitch_deg}", f"mount.roll_deg={m.roll_deg}",
+                                    f"mount.tilt_down_deg={m.tilt_down_deg}", f"mount.roll_deg={m.roll_deg}",
                                     f"mount.yaw_deg={m.yaw_deg}",
                                     "mount.lens_position_m=[%r, %r, %r]" % tuple(float(x) for x in m.lens_position_m)])
     if not np.allclose(camera_mount(scene).T_body_cam, seq.T_body_cam_true):

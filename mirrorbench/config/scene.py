@@ -9,6 +9,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, field
+from typing import ClassVar
 from pathlib import Path
 
 import numpy as np
@@ -31,8 +32,13 @@ class CameraConfig:
 
 @dataclass(frozen=True)
 class MountConfig:
+    """Where the camera sits on the body (FRD, m) and how it is turned (degrees)."""
+
+    RENAMED_FIELDS: ClassVar[dict] = {
+        "pitch_deg": ("tilt_down_deg", "positive turns the optical axis down; pitch_deg means nose up elsewhere")}
+
     lens_position_m: list = spec([0.04, 0.0, 0.0], length=3, lo=-1.0, hi=1.0)
-    pitch_deg: float = spec(10.0, lo=-90.0, hi=90.0, doc="optical axis below the body x axis")
+    tilt_down_deg: float = spec(10.0, lo=-90.0, hi=90.0, doc="optical axis below the body x axis")
     roll_deg: float = spec(0.0, lo=-45.0, hi=45.0)
     yaw_deg: float = spec(0.0, lo=-45.0, hi=45.0)
 
@@ -189,7 +195,7 @@ class Scene:
     def T_body_cam(self) -> np.ndarray:
         """4x4 camera (OpenCV) -> body (FRD) of ``[mount]`` (what ``optics.camera_mount`` builds)."""
         m = self.mount
-        return T_body_cam_mounted(m.lens_position_m, m.pitch_deg, m.roll_deg, m.yaw_deg)
+        return T_body_cam_mounted(m.lens_position_m, m.tilt_down_deg, m.roll_deg, m.yaw_deg)
 
     def T_world_body(self, T_body_cam: np.ndarray | None = None) -> np.ndarray:
         """Body (FRD) -> world, such that the lens centre sits ``rig.height_m`` above the floor

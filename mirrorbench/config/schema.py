@@ -52,6 +52,11 @@ def build(cls, data: dict | None, source: str, prefix: str = ""):
     hints = typing.get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls)}
     unknown = sorted(set(data) - set(fields))
+    renamed = getattr(cls, "RENAMED_FIELDS", {})
+    for old in unknown:
+        if old in renamed:
+            new, why = renamed[old]
+            raise ConfigError(source, prefix + old, data[old], f"the same value as '{prefix}{new}' (renamed: {why})")
     if unknown:
         raise ConfigError(source, prefix + unknown[0], data[unknown[0]],
                           "a known field: " + ", ".join(sorted(fields)))
@@ -63,6 +68,28 @@ def build(cls, data: dict | None, source: str, prefix: str = ""):
         typ = hints[name]
         kwargs[name] = _convert(data[name], typ, f.metadata, source, path)
     return cls(**kwargs)
+
+
+def upgrade_renamed(cls, data):
+    """A copy of the table tree ``data`` of dataclass ``cls`` with every field an earlier version
+    wrote under an old name (``RENAMED_FIELDS`` of each dataclass, nested tables included) under
+    its new name: for reading files that version wrote (a report's ``run.json``). User configs are
+    not upgraded: :func:`build` refuses an old name with the new one."""
+    if not isinstance(data, dict) or not dataclasses.is_dataclass(cls):
+        return data
+    out = dict(data)
+    for old, (new, _why) in getattr(cls, "RENAMED_FIELDS", {}).items():
+        if old in out and new not in out:
+            out[new] = out.pop(old)
+    hints = typing.get_type_hints(cls)
+    for f in dataclasses.fields(cls):
+        typ = hints[f.name]
+        inner = [a for a in typing.get_args(typ) if dataclasses.is_dataclass(a)]
+        sub = typ if dataclasses.is_dataclass(typ) else (inner[0] if inner else None)
+        if sub is not None and f.name in out:
+            v = out[f.name]
+            out[f.name] = [upgrade_renamed(sub, x) for x in v] if isinstance(v, list) else upgrade_renamed(sub, v)
+    return out
 
 
 def _convert(x, typ, meta, source, path):

@@ -29,18 +29,18 @@ T_REFLECTED_CAM_VCAM = np.diag([1.0, -1.0, 1.0, 1.0])
 class CameraMount:
     """Where the camera sits on the body: lens centre (body frame, m) and its attitude.
 
-    ``pitch_deg`` > 0 tilts the optical axis down (the Tello's camera looks ~10 deg down).
+    ``tilt_down_deg`` > 0 turns the optical axis down (the Tello's camera looks ~10 deg down).
     """
 
     lens_position_m: tuple = (0.04, 0.0, 0.0)
-    pitch_deg: float = 10.0
+    tilt_down_deg: float = 10.0
     roll_deg: float = 0.0
     yaw_deg: float = 0.0
 
     @property
     def T_body_cam(self) -> np.ndarray:
         """4x4: camera (OpenCV) coordinates -> body (FRD) coordinates."""
-        return T_body_cam_mounted(self.lens_position_m, self.pitch_deg, self.roll_deg, self.yaw_deg)
+        return T_body_cam_mounted(self.lens_position_m, self.tilt_down_deg, self.roll_deg, self.yaw_deg)
 
     @classmethod
     def from_T(cls, T_body_cam: np.ndarray) -> "ExplicitMount":

@@ -31,7 +31,7 @@ def camera_model(scene) -> CameraModel:
 def camera_mount(scene) -> CameraMount:
     """``[mount]``: where the camera sits on the body and how it is tilted."""
     m = scene.mount
-    return CameraMount(lens_position_m=tuple(m.lens_position_m), pitch_deg=m.pitch_deg,
+    return CameraMount(lens_position_m=tuple(m.lens_position_m), tilt_down_deg=m.tilt_down_deg,
                        roll_deg=m.roll_deg, yaw_deg=m.yaw_deg)
 
 

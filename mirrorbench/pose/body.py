@@ -3,7 +3,7 @@
 ``T_body_cam`` (4x4) maps OpenCV camera coordinates to body coordinates (metres). It comes
 from a file -- an OpenCV FileStorage YAML/XML (node ``T_body_cam`` 4x4, or ``R`` 3x3 + ``t``
 3-vector) or a TOML file (``T_body_cam`` = 4x4 nested list, or the mount's ``lens_position_m``,
-``pitch_deg``, ``roll_deg``, ``yaw_deg`` at top level or in a ``[mount]`` table) -- or is the
+``tilt_down_deg``, ``roll_deg``, ``yaw_deg`` at top level or in a ``[mount]`` table) -- or is the
 nominal :class:`~mirrorbench.optics.mirror.CameraMount` (lens 4 cm ahead of the IMU, optical
 axis 10 deg below the body x axis).
 """
@@ -121,9 +121,9 @@ def _load_toml(path: Path) -> np.ndarray:
             raise ConfigError(str(path), "mount", data, "a table")
     if not data:
         raise ConfigError(str(path), "T_body_cam", "missing",
-                          "T_body_cam (4x4 list) or mount fields lens_position_m, pitch_deg, roll_deg, yaw_deg")
+                          "T_body_cam (4x4 list) or mount fields lens_position_m, tilt_down_deg, roll_deg, yaw_deg")
     m = build(MountConfig, data, str(path), prefix)
-    return CameraMount(lens_position_m=tuple(m.lens_position_m), pitch_deg=m.pitch_deg,
+    return CameraMount(lens_position_m=tuple(m.lens_position_m), tilt_down_deg=m.tilt_down_deg,
                        roll_deg=m.roll_deg, yaw_deg=m.yaw_deg).T_body_cam
 
 

@@ -73,7 +73,7 @@ def write(info, frames, poses, dets, pts, out):
     grid = table1_geometry_search(scene, paper_d, an["search_pitch_deg"], an["search_tilt_deg"],
                                   an["search_height_m"])
     grid.to_csv(out / "geometry_search.csv", index=False)
-    nominal = {"height_m": scene.rig.height_m, "pitch_deg": scene.mount.pitch_deg,
+    nominal = {"height_m": scene.rig.height_m, "pitch_deg": scene.mount.tilt_down_deg,
                "tilt_deg": scene.mirror.tilt_deg}
     if not np.isclose(grid["height_m"], nominal["height_m"]).any():
         extra = table1_geometry_search(scene, paper_d, an["search_pitch_deg"], an["search_tilt_deg"],
