@@ -129,20 +129,14 @@ def main(out: Path) -> int:
         x = Xc[:, :2] / Xc[:, 2:3] + rng.normal(scale=noise, size=(n, 2))
         return X, x, R, t
 
-    small = []
-    rng = np.random.default_rng(20240611)
-    for i in range(160):
-        n = int(rng.integers(4, 13))
-        planar = bool(i % 2)
-        noise = [0.0, 1e-4, 1e-3][i % 3]
-        small.append(make_problem(rng, n, planar, noise))
-    large = []
-    rng = np.random.default_rng(777)
-    for i in range(60):
-        n = int(rng.integers(13, 41))
-        planar = bool(i % 2)
-        noise = [0.0, 1e-4, 1e-3][i % 3]
-        large.append(make_problem(rng, n, planar, noise))
+    def problem_set(seed, count, n_lo, n_hi):
+        """``count`` problems of n_lo..n_hi - 1 points, planar every other one, three noise levels."""
+        rng = np.random.default_rng(seed)
+        return [make_problem(rng, int(rng.integers(n_lo, n_hi)), bool(i % 2), [0.0, 1e-4, 1e-3][i % 3])
+                for i in range(count)]
+
+    small = problem_set(20240611, 160, 4, 13)   # the scalar fast path
+    large = problem_set(777, 60, 13, 41)        # the numpy reference path
 
     W = 12 + 1  # R (9) + t (3) + true-pose error summary (rotation residual norm)
     for name, probs, fn, kw in (("small", small, rpnp, {}),
