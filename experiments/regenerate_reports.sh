@@ -29,7 +29,22 @@ for n in "${names[@]}"; do
   t0=$(date +%s)
   case $n in
     calibration) $MB calibrate report experiments/calibration.toml ;;
-    landing)     $MB landing experiments/landing.toml --no-progress ;;
+    landing)     $MB landing experiments/landing.toml --no-progress
+                 # flights of other code versions (their ids hash the code) are not in runs.parquet:
+                 # the folder keeps exactly the landings of this run
+                 ${PY:-.venv/bin/python} - <<'PY'
+import shutil
+from pathlib import Path
+
+import pandas as pd
+
+keep = set(pd.read_parquet("reports/landing/runs.parquet")["landing_id"])
+for d in sorted(Path("reports/landing/flights").iterdir()):
+    if d.is_dir() and d.name not in keep:
+        print(f"regenerate_reports: removing {d} (not a landing of this run)")
+        shutil.rmtree(d)
+PY
+                 ;;
     *)           $MB run "experiments/$n.toml" --no-progress ;;
   esac
   echo "$n $(( $(date +%s) - t0 )) s" >> "$log"
