@@ -555,7 +555,6 @@ def _atomic_parquet(df, path: Path):
     atomic_write(path, lambda p: df.to_parquet(p, index=False))
 
 
-
 def _json_default(o):
     if isinstance(o, (np.integer,)):
         return int(o)
