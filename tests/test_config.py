@@ -138,3 +138,34 @@ def test_run_info_written_before_the_rename_is_upgraded():
     assert np.allclose(scene_from_dict(info["scene"]).T_body_cam(), scene.T_body_cam())
     # the body pitch of the rig keeps its name: it is a different angle (nose up)
     assert info["scene"]["rig"]["pitch_deg"] == scene.rig.pitch_deg
+
+
+def _drop_none(d):
+    return {k: _drop_none(v) if isinstance(v, dict) else v for k, v in d.items() if v is not None}
+
+
+def test_files_mirrorbench_wrote_before_the_rename_still_read(tmp_path):
+    # a dataset manifest and a flight folder's scene.toml written with mount.pitch_deg
+    import json
+
+    import tomli_w
+
+    from mirrorbench.config.schema import read_toml, to_dict
+    from mirrorbench.config.scene import stored_scene
+    from mirrorbench.optics import CameraModel, mirror_model
+    from mirrorbench.pose.commands import rig_from_manifest
+
+    scene = load_scene(ROOT / "scenes" / "table1_indoor.toml", ["mount.tilt_down_deg=13.0"])
+    old = to_dict(scene)
+    old.pop("source", None)
+    old["mount"]["pitch_deg"] = old["mount"].pop("tilt_down_deg")
+    (tmp_path / "scene.toml").write_bytes(tomli_w.dumps(_drop_none(old)).encode())  # TOML has no null
+    back = stored_scene(read_toml(tmp_path / "scene.toml"), str(tmp_path / "scene.toml"))
+    assert back.mount.tilt_down_deg == 13.0 and np.allclose(back.T_body_cam(), scene.T_body_cam())
+    with pytest.raises(ConfigError, match="mount.tilt_down_deg"):  # as a user's scene file: refused
+        load_scene(tmp_path / "scene.toml")
+
+    (tmp_path / "manifest.json").write_text(json.dumps({"camera": CameraModel.tello().to_dict(), "scene": old}))
+    rig = rig_from_manifest(tmp_path)
+    want = mirror_model(scene).geometry(camera_mount(scene))
+    assert np.allclose(rig["geometry"].normal_cam, want.normal_cam, atol=0)

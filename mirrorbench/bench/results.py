@@ -61,11 +61,11 @@ def sweep_x_col(info):
 
 
 def scene_from_info(info):
-    from mirrorbench.config.scene import load_scene, scene_from_dict
+    from mirrorbench.config.scene import load_scene, stored_scene
 
     sf = info.get("scene_file")
     try:
-        return scene_from_dict(info["scene"], sf or "<dict>")
+        return stored_scene(info["scene"], sf or "<dict>")
     except Exception:
         return load_scene(sf)
 

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mirrorbench.config.schema import apply_overrides, build, read_toml, spec, to_dict
+from mirrorbench.config.schema import apply_overrides, build, read_toml, spec, to_dict, upgrade_renamed
 from mirrorbench.errors import ConfigError
 from mirrorbench.config.marker_facts import AUTHORS_QUIET_ZONE_CELLS
 from mirrorbench.config.sensor import SensorConfig, VideoConfig
@@ -241,6 +241,13 @@ def scene_from_dict(data: dict, source: str = "<dict>") -> Scene:
     s = dataclasses.replace(s, source=source)
     _cross_check(s)
     return s
+
+
+def stored_scene(data: dict, source: str = "<dict>") -> Scene:
+    """A scene mirrorbench itself wrote (a dataset manifest, a report's ``run.json``, a flight's
+    ``scene.toml``), perhaps by an earlier version: fields renamed since are read under their new
+    names (a user's scene file is not: :func:`load_scene` refuses an old name with the new one)."""
+    return scene_from_dict(upgrade_renamed(Scene, data), source)
 
 
 def load_scene(path, overrides=None) -> Scene:

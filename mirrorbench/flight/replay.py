@@ -38,7 +38,7 @@ def _pose_from_row(row) -> np.ndarray:
 
 def load_flight_dir(d: Path):
     """(flight DataFrame, summary dict, scene, FlightParams) of a ``fly --sim`` output directory."""
-    from mirrorbench.config.scene import load_scene
+    from mirrorbench.config.scene import stored_scene
     from mirrorbench.flight.params import flight_params_from_dict
     from mirrorbench.config.schema import read_toml
 
@@ -47,7 +47,7 @@ def load_flight_dir(d: Path):
             raise InputError(f"{d}: no {name} (expected the output directory of `mirrorbench fly --sim`)")
     df = pd.read_parquet(d / "flight.parquet")
     summary = json.loads((d / "summary.json").read_text())
-    scene = load_scene(d / "scene.toml")
+    scene = stored_scene(read_toml(d / "scene.toml"), str(d / "scene.toml"))
     params = flight_params_from_dict(read_toml(d / "flight_params.toml"), str(d / "flight_params.toml"))
     return df, summary, scene, params
 

@@ -25,8 +25,6 @@ import numpy as np
 
 from mirrorbench.atomic_io import atomic_write
 from mirrorbench.errors import InputError, MirrorbenchError
-from mirrorbench.markers import marker_model
-from mirrorbench.optics import camera_mount, mirror_model
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
 ARRAY_SHAPES = {"corners_px": (4, 2), "T_cam_marker": (4, 4)}
@@ -73,8 +71,10 @@ def list_images(path: Path) -> tuple[Path, list[Path]]:
 
 def rig_from_manifest(path) -> dict:
     """Camera, mirror geometry, marker and ``T_body_cam`` from a dataset manifest (file or folder)."""
-    from mirrorbench.config.scene import scene_from_dict
+    from mirrorbench.config.scene import stored_scene
+    from mirrorbench.markers import marker_model
     from mirrorbench.markers.nested import NestedMarker
+    from mirrorbench.optics import camera_mount, mirror_model
     from mirrorbench.optics.camera import CameraModel
 
     p = Path(path)
@@ -89,7 +89,7 @@ def rig_from_manifest(path) -> dict:
         raise InputError(f"{p}: not a readable dataset manifest ({type(e).__name__}: {e})") from None
     geom, marker = None, None
     if isinstance(man.get("scene"), dict):
-        scene = scene_from_dict(man["scene"], str(p))
+        scene = stored_scene(man["scene"], str(p))
         geom = mirror_model(scene).geometry(camera_mount(scene))
         marker = marker_model(scene)
         plane = man.get("mirror_plane_cam")
