@@ -76,7 +76,7 @@ class BlurConfig:
 class SensorConfig:
     """Exposure, Poisson-Gaussian noise, black level, ADC and tone curve of the Tello-class sensor.
 
-    ``enabled = false`` (the default until the realism ablation lands) gives the clean encoding
+    ``enabled = false`` (the default; experiments switch it on) gives the clean encoding
     :func:`mirrorbench.sensor.isp.encode_srgb8` of the linear render.
     """
 

@@ -19,8 +19,6 @@ A frame that fails there is listed at the end (the others are written; rerun to 
 from __future__ import annotations
 
 from mirrorbench.errors import MirrorbenchError
-from mirrorbench.markers import marker_model
-from mirrorbench.optics import camera_model, camera_mount, mirror_model
 
 
 def register(subparsers) -> None:
@@ -66,6 +64,8 @@ def run_render(args) -> int:
     from mirrorbench.config.scene import load_scene
     from mirrorbench.dataset.writer import render_dataset
     from mirrorbench.dataset.realistic import render_realistic_dataset
+    from mirrorbench.markers import marker_model
+    from mirrorbench.optics import camera_model, camera_mount, mirror_model
     from mirrorbench.sensor.pipeline import uses_image_pipeline
 
     overrides = list(args.overrides)

@@ -30,7 +30,11 @@ def camera_model(scene) -> CameraModel:
 
 def camera_mount(scene) -> CameraMount:
     """``[mount]``: where the camera sits on the body and how it is tilted."""
-    m = scene.mount
+    return mount_from_config(scene.mount)
+
+
+def mount_from_config(m) -> CameraMount:
+    """The :class:`CameraMount` of a ``[mount]`` table (a scene's, or an extrinsics file's)."""
     return CameraMount(lens_position_m=tuple(m.lens_position_m), tilt_down_deg=m.tilt_down_deg,
                        roll_deg=m.roll_deg, yaw_deg=m.yaw_deg)
 

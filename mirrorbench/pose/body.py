@@ -103,6 +103,7 @@ def _load_yaml(path: Path) -> np.ndarray:
 
 def _load_toml(path: Path) -> np.ndarray:
     from mirrorbench.config.scene import MountConfig
+    from mirrorbench.optics.scene_models import mount_from_config
     from mirrorbench.config.schema import build, read_toml
 
     data = read_toml(path)
@@ -122,9 +123,7 @@ def _load_toml(path: Path) -> np.ndarray:
     if not data:
         raise ConfigError(str(path), "T_body_cam", "missing",
                           "T_body_cam (4x4 list) or mount fields lens_position_m, tilt_down_deg, roll_deg, yaw_deg")
-    m = build(MountConfig, data, str(path), prefix)
-    return CameraMount(lens_position_m=tuple(m.lens_position_m), tilt_down_deg=m.tilt_down_deg,
-                       roll_deg=m.roll_deg, yaw_deg=m.yaw_deg).T_body_cam
+    return mount_from_config(build(MountConfig, data, str(path), prefix)).T_body_cam
 
 
 def load_extrinsic(path=None) -> np.ndarray:
