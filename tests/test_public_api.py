@@ -34,3 +34,22 @@ def test_importing_the_render_api_loads_no_mitsuba():
             "print(sorted(m for m in sys.modules if m.split('.')[0] in ('mitsuba', 'drjit')))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]", out
+
+
+def test_every_cli_command_is_registered_and_documented_in_the_readme():
+    """The command modules all import and register (no silently skipped stage), and the README
+    names exactly the commands the parser has: a command added or removed without its docs fails."""
+    import argparse
+    import re
+    from pathlib import Path
+
+    from mirrorbench.cli import build_parser
+
+    sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
+    registered = set(sub.choices)
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    documented = set(re.findall(r"`mirrorbench ([a-z][a-z-]*)", readme)) | set(
+        re.findall(r"^\s*mirrorbench ([a-z][a-z-]*)", readme, re.M))
+    assert {"render", "detect", "run", "report", "calibrate", "fly", "landing", "tello-sim", "doctor"} <= registered
+    assert registered - documented == set(), "commands the README does not mention"
+    assert documented - registered == set(), "the README names commands the CLI does not have"

@@ -2,7 +2,7 @@
 
 For each ``reports/*/``: copy only the inputs (``run.json`` and the Parquet tables; a calibration
 study's CSVs) into a temporary folder, run ``mirrorbench report`` there (no rendering) and compare
-the README.md -- and every CSV the report writes -- with the committed ones. A report whose code
+the README.md, every CSV the report writes and every plot with the committed ones. A report whose code
 changed must be rebuilt (``mirrorbench report reports/NAME``) and committed with it."""
 
 import json
@@ -52,3 +52,9 @@ def test_report_rebuilds_byte_for_byte(folder, tmp_path, monkeypatch):
     if not calibration:
         for csv in folder.glob("*.csv"):
             assert (tmp_path / csv.name).read_bytes() == csv.read_bytes(), f"{folder.name}/{csv.name}"
+    # the plots too (matplotlib is pinned; its PNGs carry no date): every committed one is redrawn
+    pngs = sorted(folder.glob("*.png"))
+    assert pngs, folder.name
+    for png in pngs:
+        assert (tmp_path / png.name).is_file(), f"{folder.name}/{png.name} is committed but the report does not draw it"
+        assert (tmp_path / png.name).read_bytes() == png.read_bytes(), f"{folder.name}/{png.name}"

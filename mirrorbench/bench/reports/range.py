@@ -119,6 +119,7 @@ def write(info, frames, poses, dets, pts, out):
 def _paper_lines(info, rng, thr) -> list[str]:
     """The comparison with the paper's Section 3.1 claim and the CRA perimeter floor."""
     from mirrorbench.detect.cra import CRAParams
+    from mirrorbench.detect.opencv_aruco import REFERENCE_WIDTH_PX
 
     side = paper.RANGE_MARKER_SIDE_M
     g = rng[np.isclose(rng["marker.side_m"], side)] if "marker.side_m" in rng else rng
@@ -144,7 +145,7 @@ def _paper_lines(info, rng, thr) -> list[str]:
         scene = scene_from_info(info)
         cam, recorded = camera_of(info)
         width = cam.width
-        p_min = CRAParams().perimeter_min_px * width / 960.0
+        p_min = CRAParams().perimeter_min_px * width / REFERENCE_WIDTH_PX
         sq = p_min / 4.0
         d_floor = cam.fx * side / sq
         mk = marker_model(scene)
@@ -153,8 +154,8 @@ def _paper_lines(info, rng, thr) -> list[str]:
         L.append(("CRA does not extend the range here (the two intervals overlap). " if overlap else
                   f"CRA moves the limit by {r1['max_distance_m'] - r0['max_distance_m']:+.2f} m (the intervals do not "
                   "overlap). ")
-                 + f"CRA's perimeter floor is {CRAParams().perimeter_min_px:g} px at 960 px width"
-                 + ("" if width == 960 else f" ({p_min:g} px at this {width:g} px frame)")
+                 + f"CRA's perimeter floor is {CRAParams().perimeter_min_px:g} px at {REFERENCE_WIDTH_PX} px width"
+                 + ("" if width == REFERENCE_WIDTH_PX else f" ({p_min:g} px at this {width:g} px frame)")
                  + f", a {sq:g} px square: a {side * 100:g} cm marker face-on shrinks to that at "
                  f"fx x side / {sq:g} px = {cam.fx:.0f} px{'' if recorded else ' (current preset)'} x {side:g} m / "
                  f"{sq:g} px = {d_floor:.2f} m, and a contour "
