@@ -6,6 +6,10 @@ from __future__ import annotations
 
 #: Tello stream intrinsics and distortion from the authors' public calibration (docs/facts.md).
 TELLO_WIDTH, TELLO_HEIGHT = 960, 720
+#: Frame width (px) that every absolute pixel parameter (detector windows and perimeters, ROI pads,
+#: reprojection gates, controller targets, noise-budget regions) is quoted for; they scale with
+#: ``camera.width / REFERENCE_WIDTH_PX`` on other frames (tiny test renders).
+REFERENCE_WIDTH_PX = TELLO_WIDTH
 TELLO_FX, TELLO_FY = 917.81827939, 917.18708274
 TELLO_CX, TELLO_CY = 476.59532407, 355.80783597
 TELLO_DIST = (3.27275201e-03, -3.06212395e-01, -5.33889749e-05, -1.44196789e-03, 1.26527880e00)

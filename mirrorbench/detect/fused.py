@@ -45,7 +45,8 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 
 from mirrorbench.detect.cra import CRADetector, CRAParams
-from mirrorbench.detect.opencv_aruco import ArucoParams, OpenCVArucoDetector, maybe_edge_refine
+from mirrorbench.detect.opencv_aruco import (REFERENCE_WIDTH_PX, ArucoParams, OpenCVArucoDetector,
+                                             maybe_edge_refine)
 from mirrorbench.detect.regions import ViewLayout, ViewRegion
 from mirrorbench.detect.types import Detection, to_gray
 from mirrorbench.markers.nested import CELLS, NestedMarker
@@ -150,10 +151,10 @@ class FusedDetector:
         self.keep_unknown = bool(keep_unknown)
         self.single_marker = bool(single_marker)
         self.roi_margin = float(roi_margin)
-        self.roi_pad_px = float(roi_pad_px) * camera.width / 960.0
+        self.roi_pad_px = float(roi_pad_px) * camera.width / REFERENCE_WIDTH_PX
         self.complete_nested = bool(complete_nested) and self.marker.inner_id is not None
         self.nested_margin = float(nested_margin)
-        self.inner_min_side_px = float(inner_min_side_px) * camera.width / 960.0
+        self.inner_min_side_px = float(inner_min_side_px) * camera.width / REFERENCE_WIDTH_PX
         self.layout = ViewLayout(camera, mirror_geometry, overlap_px=overlap_px)
         self.opencv = OpenCVArucoDetector(camera, marker=self.marker, params=aruco_params, layout=self.layout)
         # the inner marker inside a decoded outer one is small (2-3 px cells at 0.8-1.0 m on the

@@ -17,6 +17,7 @@ import numpy as np
 
 from mirrorbench.detect.regions import ViewLayout, ViewRegion
 from mirrorbench.detect.types import Detection, to_gray
+from mirrorbench.config.tello import REFERENCE_WIDTH_PX  # the width pixel parameters are quoted for
 from mirrorbench.errors import InputError
 from mirrorbench.detect.refine import refine_quad_edges
 from mirrorbench.markers.nested import CELLS, NestedMarker, aruco_dictionary
@@ -27,9 +28,6 @@ _REFINE = {
     "contour": cv2.aruco.CORNER_REFINE_CONTOUR,
     "apriltag": cv2.aruco.CORNER_REFINE_APRILTAG,
 }
-
-#: Frame width (px) the absolute pixel parameters are quoted for (the Tello stream).
-REFERENCE_WIDTH_PX = 960
 
 
 @dataclass(frozen=True)

@@ -50,6 +50,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from mirrorbench.config.schema import spec
+from mirrorbench.config.tello import REFERENCE_WIDTH_PX
 from mirrorbench.optics import camera_model, camera_mount, mirror_model
 
 Rc = tuple  # (lr, fb, ud, yaw) ints
@@ -196,7 +197,7 @@ class PaperController:
         self.P = params or PaperParams()
         self.name = name
         self.camera = camera
-        self.scale_px = (camera.width / 960.0) if camera is not None else 1.0
+        self.scale_px = (camera.width / REFERENCE_WIDTH_PX) if camera is not None else 1.0
         self.sign_lon, self.sign_lat = _alignment_signs(camera, mirror_geometry, T_body_cam)
         P = self.P
         self.pid_x = _PID(P.kp_x, P.ki_x, P.kd_x, lambda e, d: e < d - P.reset_x_mm, P.reset_rule,

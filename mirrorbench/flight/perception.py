@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from mirrorbench.calib.imu import euler_to_R
+from mirrorbench.config.tello import REFERENCE_WIDTH_PX
 from mirrorbench.errors import InputError
 
 
@@ -86,7 +87,7 @@ class Perception:
         self.T_body_cam = np.asarray(T_body_cam, dtype=float)
         self.detector = FusedDetector(camera, mirror_geometry, use_cra=use_cra, tracking=tracking, marker=marker)
         self.solver = solver
-        self.max_reproj_px = float(max_reproj_px) * max(camera.width, 1) / 960.0
+        self.max_reproj_px = float(max_reproj_px) * max(camera.width, 1) / REFERENCE_WIDTH_PX
         self.min_below_m = float(min_below_m)
         self.ambiguity_m = float(ambiguity_m)
         self.memory_s = float(memory_s)

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mirrorbench.config.tello import TELLO_HEIGHT, TELLO_WIDTH
 from mirrorbench.errors import InputError
 
 # --------------------------------------------------------------------------- ports and sizes
@@ -36,7 +37,7 @@ VIDEO_DATAGRAM_MAX = 1460
 STATE_RATE_HZ = 10.0
 #: The drone lands by itself after this long without any command (SDK 3.0 guide, safety function).
 AUTO_LAND_NO_COMMAND_S = 15.0
-STREAM_WIDTH, STREAM_HEIGHT = 960, 720
+STREAM_WIDTH, STREAM_HEIGHT = TELLO_WIDTH, TELLO_HEIGHT
 
 # --------------------------------------------------------------------------- replies
 OK = "ok"

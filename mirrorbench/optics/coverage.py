@@ -160,7 +160,7 @@ def view_coverage(camera: CameraModel, mount, mirror, height_m: float, pitch_deg
         dist = np.atleast_1d(dist)
         if view.endswith("_partial"):
             P = apply_T(T_cam_world, np.column_stack([dist, np.zeros_like(dist), np.zeros_like(dist)]))
-            return _partial_views(camera, geom, P, rows, blur)[view[:-8]]
+            return _partial_views(camera, geom, P, rows, blur)[view.removesuffix("_partial")]
         pts = np.column_stack([dist, np.zeros_like(dist)])
         return ground_views(camera, mount, geom, height_m, pts, pitch_deg, roll_deg, margin_px)[view]
 

@@ -41,6 +41,7 @@ import time
 
 import numpy as np
 
+from mirrorbench.config.tello import REFERENCE_WIDTH_PX
 from mirrorbench.errors import InputError
 from mirrorbench.markers import marker_model
 from mirrorbench.optics import camera_model, camera_mount, mirror_model
@@ -196,7 +197,7 @@ def region_masks(scene, camera=None, T_world_body=None, T_world_marker=None, flo
     rows = np.nonzero(in_mirror[:, col])[0]
     if rows.size:
         r0 = 0.5 * (rows.min() + rows.max())
-        sx = camera.width / 960.0
+        sx = camera.width / REFERENCE_WIDTH_PX
         hw, hh = 0.5 * mirror_window_px[0] * sx, 0.5 * mirror_window_px[1] * sx
         win[max(0, int(r0 - hh)):int(r0 + hh) + 1, max(0, int(col - hw)):int(col + hw) + 1] = True
     win = win.ravel()

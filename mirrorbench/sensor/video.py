@@ -20,8 +20,9 @@ import numpy as np
 
 from mirrorbench.errors import InputError
 from mirrorbench.config.sensor import VideoConfig
+from mirrorbench.config.tello import TELLO_HEIGHT, TELLO_WIDTH
 
-TELLO_STREAM_AREA = 960 * 720
+TELLO_STREAM_AREA = TELLO_WIDTH * TELLO_HEIGHT
 
 
 def psnr(reference: np.ndarray, test: np.ndarray, peak: float = 255.0) -> float:
