@@ -8,7 +8,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from mirrorbench.markers import marker_model
 from mirrorbench.optics import camera_model, camera_mount, mirror_model
 
 #: A variant has dropped off at the first distance whose rate is < this fraction of its best.
@@ -25,17 +24,16 @@ def table1_geometry_search(scene, distances_m, pitches, tilts, heights):
     distance: f forward, m mirror, b both, - none) and ``unseen_cm``."""
     import pandas as pd
 
-    from mirrorbench.transforms import inv_T
+    from mirrorbench.optics.coverage import marker_boundary_cam
     from mirrorbench.optics.mirror import points_in_views
+    from mirrorbench.transforms import inv_T
 
-    try:
-        from mirrorbench.optics.coverage import marker_boundary_cam
-    except ImportError:  # fall back to the corners alone
-        marker_boundary_cam = None
     cam = camera_model(scene)
     side = scene.marker.side_m
     rows = []
     for h in heights:
+        near = [0.2 + 0.2 * i for i in range(int(h / 0.2) + 2)]  # a top view looks down near the drone
+        ds = list(distances_m) + near
         for p in pitches:
             for t in tilts:
                 sc = scene.with_overrides({"mount.tilt_down_deg": float(p), "mirror.tilt_deg": float(t),
@@ -46,26 +44,20 @@ def table1_geometry_search(scene, distances_m, pitches, tilts, heights):
                 T_world_cam0 = sc.T_world_body(mount.T_body_cam) @ mount.T_body_cam
                 yaw = math.radians(sc.rig.yaw_deg)
                 heading = np.array([math.cos(yaw), math.sin(yaw), 0.0])
-                unseen, seen_by, top_view = [], [], False
-                near = [0.2 + 0.2 * i for i in range(int(h / 0.2) + 2)]  # a top view looks down near the drone
-                for k, d in enumerate(list(distances_m) + near):
+                boundaries = []
+                for d in ds:
                     T_world_cam = T_world_cam0.copy()
                     T_world_cam[:3, 3] -= float(d) * heading   # the rig moves back along the heading
-                    T_cam_marker = inv_T(T_world_cam) @ T_world_marker
-                    if marker_boundary_cam is not None:
-                        P = marker_boundary_cam(T_cam_marker, side, 8)
-                    else:
-                        from mirrorbench.transforms import apply_T
-                        P = apply_T(T_cam_marker, marker_model(scene).corners("outer"))
-                    with np.errstate(invalid="ignore", divide="ignore"):
-                        v = points_in_views(cam, geom, P)
-                    f, m = bool(v["forward"]["visible"].all()), bool(v["mirror"]["visible"].all())
-                    top_view |= m
-                    if k >= len(distances_m):
-                        continue
-                    if not (f or m):
-                        unseen.append(round(d * 100))
-                    seen_by.append("b" if f and m else "f" if f else "m" if m else "-")
+                    boundaries.append(marker_boundary_cam(inv_T(T_world_cam) @ T_world_marker, side, 8))
+                # one call for every distance (the model is per point): (distance, sample) -> visible
+                with np.errstate(invalid="ignore", divide="ignore"):
+                    v = points_in_views(cam, geom, np.concatenate(boundaries))
+                fwd = v["forward"]["visible"].reshape(len(ds), -1).all(axis=1)
+                mir = v["mirror"]["visible"].reshape(len(ds), -1).all(axis=1)
+                top_view = bool(mir.any())
+                unseen = [round(d * 100) for d, f, m in zip(distances_m, fwd, mir) if not (f or m)]
+                seen_by = ["b" if f and m else "f" if f else "m" if m else "-"
+                           for f, m in zip(fwd[:len(distances_m)], mir[:len(distances_m)])]
                 rows.append({"pitch_deg": p, "tilt_deg": t, "height_m": h,
                              "frac_seen": 1 - len(unseen) / len(distances_m), "all_seen": not unseen,
                              "top_view": top_view, "views": "".join(seen_by),

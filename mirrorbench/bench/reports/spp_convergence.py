@@ -255,12 +255,9 @@ def measure_noise_budget(exp, out, quick: bool = False, clean: bool = False, see
     import pandas as pd
 
     from mirrorbench.bench.experiment import CLEAN_OVERRIDES, point_scene
+    from mirrorbench.sensor.noise_budget import noise_budget
 
     (out / NOISE_BUDGET).unlink(missing_ok=True)   # never leave a previous run's table behind
-    try:
-        from mirrorbench.sensor.noise_budget import noise_budget
-    except ImportError:
-        return False
     base = exp.base_scene(quick)
     if clean:
         base = base.with_overrides(dict(CLEAN_OVERRIDES))

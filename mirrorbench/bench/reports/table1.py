@@ -48,12 +48,9 @@ def write(info, frames, poses, dets, pts, out):
 
     # Views per distance (ground truth) and the optics-model view of the marker centre.
     scene = scene_from_info(info)
-    try:
-        from mirrorbench.optics.coverage import scene_coverage
+    from mirrorbench.optics.coverage import scene_coverage
 
-        cov = scene_coverage(scene)
-    except ImportError:
-        cov = None
+    cov = scene_coverage(scene)
     first = pts.drop_duplicates("distance_cm").set_index("distance_cm")
     views = pd.DataFrame({
         "distance_cm": dist_cm,
@@ -61,7 +58,7 @@ def write(info, frames, poses, dets, pts, out):
         "blind": [bool(pts[pts["distance_cm"] == d]["blind"].all()) for d in dist_cm],
         "n_visible_frames": [int(first.loc[d, "n_visible"]) for d in dist_cm],
         "n_frames": [int(first.loc[d, "n_frames"]) for d in dist_cm],
-        "centre_view_model": [cov.view_at(d / 100) if cov else "" for d in dist_cm],
+        "centre_view_model": [cov.view_at(d / 100) for d in dist_cm],
         **{f"seen_in_{det}": [pts[(pts.distance_cm == d) & (pts.detector == det)]["seen_in"].iloc[0]
                               for d in dist_cm] for det in pts["detector"].unique()},
     })
@@ -138,8 +135,7 @@ def _readme(info, pts, eff, rate, views, grid, nominal, nom, cov, dist_cm, frame
     L += ["## Results", ""]
     hdr = ["distance"] + [f"{d} cm" for d in dist_cm]
     rows = [["views (ground truth)"] + [("**blind**" if b else v) for v, b in zip(views["views_gt"], views["blind"])]]
-    if cov is not None:
-        rows.append(["view of the centre (model)"] + list(views["centre_view_model"]))
+    rows.append(["view of the centre (model)"] + list(views["centre_view_model"]))
     rows.append(["frames with the marker in view (n)"] + [str(int(v)) for v in views["n_visible_frames"]])
     by = {det: pts[pts["detector"] == det].set_index("distance_cm") for det in dets}
     for det in dets:
@@ -174,7 +170,7 @@ def _readme(info, pts, eff, rate, views, grid, nominal, nom, cov, dist_cm, frame
     blind_cm = [d for d, b in zip(views["distance_cm"], views["blind"]) if b]
     part = [d for d, n, t, b in zip(views["distance_cm"], views["n_visible_frames"], views["n_frames"], views["blind"])
             if not b and n < t]
-    if cov is not None and cov.blind_spot_m:
+    if cov.blind_spot_m:
         a, b = cov.blind_spot_m
         L.append(f"- **Blind spot.** With the configured geometry (camera {nominal['height_m']*100:g} cm up, pitched "
                  f"{nominal['pitch_deg']:g} deg down, mirror at {nominal['tilt_deg']:g} deg) the optics model puts "
