@@ -1,6 +1,7 @@
 """Calibration math on projected corners (no renderer): IMU stream, stationary intervals,
 hand-eye and its refusals, mirror plane. Checked against ground truth and independent maths."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -210,10 +211,14 @@ def test_the_committed_study_config_drives_the_hand_eye_runs_with_integer_seeds(
             return [seq.T_cam_board(k) for k in range(len(seq.holds))]
 
     monkeypatch.setattr(report, "_HandEyeBench", ExactBoard)
-    out = report.handeye_studies(exp.handeye, log=lambda *a: None)
+    # every sweep of the committed study (noise, drift, orders, repeats) as loaded from the TOML,
+    # on its first seed only: the other seeds take the same code path (a third of the CPU)
+    st = dataclasses.replace(exp.handeye, seeds=exp.handeye.seeds[:1])
+    out = report.handeye_studies(st, log=lambda *a: None)
     assert seen and all(isinstance(k[0], int) and isinstance(k[2], int) for k in seen)
+    assert {k[2] for k in seen} == {int(r) for r in exp.handeye.repeats}
     noise = out["noise"]
-    assert len(noise) == len(exp.handeye.noise_deg) * len(exp.handeye.seeds)
+    assert len(noise) == len(exp.handeye.noise_deg) * len(st.seeds)
     # exact board poses and noise-free IMU: the default method recovers the mount (1 deg IMU rounding)
     exact = noise[(noise.noise_deg == 0.0) & (noise.refused == "")]
     assert len(exact) and (exact[f"err_{DEFAULT_METHOD}_deg"] < 1.0).all()

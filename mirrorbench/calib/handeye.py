@@ -207,12 +207,8 @@ def estimate_yaw_drift(R_nav_body: list, times_s, R_cam_board: list, R_body_cam0
         X = R_body_cam0 @ Rotation.from_rotvec(p[:3]).as_matrix()
         Z = Rotation.from_rotvec(np.outer(-p[3] * t, [0.0, 0.0, 1.0])).as_matrix()  # undo drift
         Rcorr = Z @ Rb
-        res = []
-        for i, j in idx:
-            A = Rcorr[i].T @ Rcorr[j]
-            B = Rc[i] @ Rc[j].T
-            res.append(Rotation.from_matrix((X @ B @ X.T).T @ A).as_rotvec())
-        return np.concatenate(res)
+        E = [(X @ (Rc[i] @ Rc[j].T) @ X.T).T @ (Rcorr[i].T @ Rcorr[j]) for i, j in idx]
+        return Rotation.from_matrix(np.stack(E)).as_rotvec().ravel()  # one call: scipy's per-call cost
 
     sol = least_squares(fun, np.zeros(4), method="lm")
     return float(sol.x[3]), R_body_cam0 @ Rotation.from_rotvec(sol.x[:3]).as_matrix()

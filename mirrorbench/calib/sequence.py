@@ -134,16 +134,23 @@ def generate_sequence(cfg: SequenceConfig = SequenceConfig(), seed: int = 0) -> 
     total = len(keys) * cfg.hold_s + (len(keys) - 1) * cfg.motion_s
     times = np.arange(0.0, total + 1e-9, dt)
     T_wb = np.empty((len(times), 4, 4))
+    moving: dict[int, tuple[list, list]] = {}  # segment -> (sample rows, ease fractions)
     for i, t in enumerate(times):
         s = min(int(t // seg), len(keys) - 1)
         u = t - s * seg
         if u <= cfg.hold_s or s == len(keys) - 1:
             T_wb[i] = keys[s]
             continue
-        a = 0.5 - 0.5 * math.cos(math.pi * (u - cfg.hold_s) / cfg.motion_s)  # cosine ease
+        rows, fracs = moving.setdefault(s, ([], []))
+        rows.append(i)
+        fracs.append(0.5 - 0.5 * math.cos(math.pi * (u - cfg.hold_s) / cfg.motion_s))  # cosine ease
+    for s, (rows, fracs) in moving.items():  # one slerp per motion (scipy's per-call cost)
         A, B = keys[s], keys[s + 1]
+        a = np.asarray(fracs)[:, None]
         slerp = Slerp([0.0, 1.0], Rotation.from_matrix(np.stack([A[:3, :3], B[:3, :3]])))
-        T_wb[i] = make_T(slerp([a]).as_matrix()[0], (1 - a) * A[:3, 3] + a * B[:3, 3])
+        T_wb[rows] = np.eye(4)
+        T_wb[rows, :3, :3] = slerp(a[:, 0]).as_matrix()
+        T_wb[rows, :3, 3] = (1 - a) * A[:3, 3] + a * B[:3, 3]
     holds = []
     for s, (k, T) in enumerate(zip(order, keys)):
         t0 = s * seg
