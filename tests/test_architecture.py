@@ -10,6 +10,7 @@ to fire on a copy of the package with one planted lazy import.
 from __future__ import annotations
 
 import ast
+import functools
 from pathlib import Path
 
 import mirrorbench
@@ -52,10 +53,16 @@ def module_name(path: Path, pkg: Path = PKG) -> str:
     return ".".join(parts)
 
 
+@functools.lru_cache(maxsize=None)
+def _parse(source: str) -> ast.Module:
+    """``ast.parse`` once per distinct source text (the planted copy repeats every file but one)."""
+    return ast.parse(source)
+
+
 def imports_of(path: Path, module: str | None = None) -> set[str]:
     """Every mirrorbench module that ``path`` (module ``module``, default: from its place in the
     package) imports, at module level or inside functions."""
-    tree = ast.parse(path.read_text(), filename=str(path))
+    tree = _parse(path.read_text())
     me = (module or module_name(path)).split(".")
     is_pkg = path.name == "__init__.py"
     out = set()
@@ -113,7 +120,7 @@ def mitsuba_users(pkg: Path = PKG) -> set[str]:
     """Modules of the package at ``pkg`` that import mitsuba or drjit (lazily or not)."""
     users = set()
     for path in pkg.rglob("*.py"):
-        tree = ast.parse(path.read_text())
+        tree = _parse(path.read_text())
         for node in ast.walk(tree):
             names = ([a.name for a in node.names] if isinstance(node, ast.Import)
                      else [node.module or ""] if isinstance(node, ast.ImportFrom) else [])

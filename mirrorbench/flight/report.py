@@ -8,6 +8,7 @@ compared on PAIRED landings (same start and seed).
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import shutil
@@ -22,6 +23,14 @@ from mirrorbench.markers import marker_model
 
 N_BOOT = 10_000
 COLOURS = {"paper": "tab:orange", "paper_text": "tab:brown", "cascade": "tab:blue"}
+
+
+@functools.cache
+def _inferred_rc_gain(starts_m: tuple | None = None) -> float:
+    """``infer_rc_gain_xy`` (a pure bisection, ~1 CPU-s) once per process for each set of starts."""
+    from mirrorbench.flight.dynamics import infer_rc_gain_xy
+
+    return infer_rc_gain_xy() if starts_m is None else infer_rc_gain_xy(starts_m=starts_m)
 
 
 def boot_ci(x, n: int = N_BOOT, seed: int = 0) -> tuple[float, float]:
@@ -395,11 +404,9 @@ def _readme(out, exp, runs, main, err, t2c, pairs, sens, outdoor, replay_rows, r
              f"{D.rc_gain_z_mps:g} m/s vertically (x{D.rc_gain_z_ratio:g}, tello_gazebo's ratio), velocity time constant "
              f"{D.tau_v_s:g} s, land {D.land_speed_mps:g} m/s, move error {100 * D.move_error_frac:g} % + "
              f"{100 * D.move_error_m:g} cm (1 sigma per axis); wind `{P.wind.preset or P.wind.kind}`.")
-    from mirrorbench.flight.dynamics import infer_rc_gain_xy
-
-    L.append(f"- The rc gain is unpublished: `infer_rc_gain_xy()` gives {infer_rc_gain_xy():.2f} m/s for Table 2's mean "
+    L.append(f"- The rc gain is unpublished: `infer_rc_gain_xy()` gives {_inferred_rc_gain():.2f} m/s for Table 2's mean "
              f"Step 1 (16.42 s) under the authors' x law from capture distances 3.0-4.0 m "
-             f"({infer_rc_gain_xy(starts_m=(2.6, 3.0, 3.4, 3.8)):.2f} m/s from 2.6-3.8 m); the sensitivity rows sweep it.")
+             f"({_inferred_rc_gain((2.6, 3.0, 3.4, 3.8)):.2f} m/s from 2.6-3.8 m); the sensitivity rows sweep it.")
     wall = run_info["wall_total_s"]
     la0, la1 = run_info["load_average_start"], run_info["load_average_end"]
     L.append(f"- Machine: {run_info['machine']['platform']}, {run_info['machine']['cpus']} CPUs; load average "
