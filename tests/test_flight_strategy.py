@@ -222,11 +222,13 @@ def test_max_flight_time():
 
 
 def test_sigint_lands_and_exits_130():
+    # the handler before the flight, whatever the launcher set (a background job inherits SIG_IGN)
+    before = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
     d = FakeDrone(hooks={3.0: lambda: os.kill(os.getpid(), signal.SIGINT)})
     res, _ = fly(d)
     assert res.interrupted and res.landed and res.exit_code == 130
     assert t_of(d, "land") == pytest.approx(3.0, abs=DT + 1e-9)
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # handler restored
+    assert {s: signal.getsignal(s) for s in before} == before  # handlers restored
 
 
 def test_keyboard_interrupt_inside_a_drone_call_lands():

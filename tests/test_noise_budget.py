@@ -41,15 +41,17 @@ def _signed_px(polygon, mask):
 
 
 def test_regions_agree_with_the_ground_truth():
-    scene = load_scene(ROOM, ["rig.distance_m=3.0"])
+    # half resolution (480 x 360): the same masks code at a quarter of the rays; every check is in
+    # the frame's own pixels
+    scene = load_scene(ROOM, ["rig.distance_m=3.0", "camera.scale=0.5"])
     cam = camera_model(scene)
     masks = region_masks(scene, cam)
     assert set(masks) == set(REGIONS)
     quad, sheet = _marker_polygons(scene, cam)
     # The marker's black pixels lie inside its outer black square, white ones on the printed sheet
     # (its cells or its quiet zone), each pixel's whole footprint (half a pixel around its centre).
-    assert masks["marker_black"].sum() > 200 and (_signed_px(quad, masks["marker_black"]) >= 0.5).all()
-    assert masks["marker_white"].sum() > 100 and (_signed_px(sheet, masks["marker_white"]) >= 0.5).all()
+    assert masks["marker_black"].sum() > 150 and (_signed_px(quad, masks["marker_black"]) >= 0.5).all()
+    assert masks["marker_white"].sum() > 60 and (_signed_px(sheet, masks["marker_white"]) >= 0.5).all()
     # Lit floor: off the sheet by at least half a pixel; the mirror-view window: in the mirror's pixels.
     assert masks["lit_floor"].sum() > 10_000
     far = masks["lit_floor"].copy()
@@ -60,7 +62,7 @@ def test_regions_agree_with_the_ground_truth():
     assert (_signed_px(sheet, near) <= -0.5).all()
     geom = mirror_model(scene).geometry(camera_mount(scene))
     mirror = geom.mirror_mask(cam)
-    assert masks["mirror_view"].sum() > 5_000 and mirror[masks["mirror_view"]].all()
+    assert masks["mirror_view"].sum() > 3_000 and mirror[masks["mirror_view"]].all()
     assert not mirror[masks["lit_floor"]].any()  # at 3 m the marker's floor is in the forward view
     # no pixel in two regions
     stack = np.stack([masks[k] for k in REGIONS])
