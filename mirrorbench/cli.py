@@ -15,6 +15,7 @@ COMMAND_MODULES = (
     "mirrorbench.dataset.doctor",     # doctor
     "mirrorbench.pose.commands",      # detect (detection + pose: it lives at the pose stage)
     "mirrorbench.bench.commands",     # run, report
+    "mirrorbench.bench.realism_commands",  # realism stream, realism limits
     "mirrorbench.calib.commands",     # calibrate
     "mirrorbench.flight.commands",    # fly, landing
     "mirrorbench.flight.sdk_commands",  # tello-sim

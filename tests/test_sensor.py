@@ -11,10 +11,13 @@ from mirrorbench.errors import InputError
 from mirrorbench.optics.camera import CameraModel
 from mirrorbench.sensor import SensorConfig, SensorPipeline, encode_srgb8, make_postprocess
 from mirrorbench.sensor.isp import vignetting_map
+from mirrorbench.config.sensor import FlareConfig, IspConfig, MtfConfig
 
 #: Every effect off (the pipeline must then reproduce the clean encoding exactly).
 ALL_OFF = SensorConfig(enabled=True, exposure="unit", shot_noise=False, read_noise_e=0.0, quantize=False,
-                       vignetting="none", bayer=False, tone="srgb")
+                       vignetting="none", bayer=False, tone="srgb", mtf=MtfConfig(enabled=False),
+                       flare=FlareConfig(enabled=False), isp=IspConfig(demosaic="none", black_offset=0.0,
+                                                                       denoise_strength=0.0))
 
 
 def _srgb_reference(x):
@@ -55,7 +58,10 @@ def test_master_switch_and_all_effects_off_give_the_clean_frame():
 @pytest.mark.parametrize("effect", [
     {"shot_noise": True}, {"read_noise_e": 2.0}, {"quantize": True}, {"vignetting": "cos4"},
     {"vignetting": "poly"}, {"bayer": True}, {"tone": "gamma"}, {"exposure": "unit", "exposure_scale": 0.5},
-    {"exposure": "fixed"}, {"exposure": "auto"},
+    {"exposure": "fixed"}, {"exposure": "auto"}, {"mtf": MtfConfig()}, {"flare": FlareConfig()},
+    {"isp": IspConfig(demosaic="native_bilinear", black_offset=0.0, denoise_strength=0.0)},
+    {"isp": IspConfig(demosaic="none", black_offset=0.02, denoise_strength=0.0)},
+    {"isp": IspConfig(demosaic="none", black_offset=0.0, denoise_strength=0.0, sharpen_amount=0.5)},
 ])
 def test_each_effect_alone_changes_the_frame(effect):
     img = _scene_image()

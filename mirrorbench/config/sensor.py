@@ -72,6 +72,69 @@ class BlurConfig:
                                  doc="top-to-bottom row readout; ~90% of the 1/30 s frame period")
 
 
+#: Calibrated on the real Tello stream facts (docs/facts.md, "Facts from real Tello stream
+#: frames"; ``mirrorbench realism stream --fit``): each value below with the fact it was fitted to.
+#: Lens aberration blur, Gaussian sigma on the sensor (um): fitted to the median 10-90 % edge
+#: width of the four units' medians, 2.23 px (2.04, 2.12, 2.30, 2.45).
+FITTED_ABERRATION_SIGMA_UM = 1.0
+#: The ISP's black offset (fraction of full scale subtracted after the sensor's black level:
+#: flare compensation / the tone curve's toe): fitted to the black-square level, 15.5 DN
+#: (14, 17, 16, 15 over the four units).
+FITTED_BLACK_OFFSET = 0.0
+#: Spatial noise reduction strength (range sigma of the bilateral filter, in noise sigmas):
+#: fitted to the 7x7 std inside white squares, 0.49 DN (0.49, 0.49, 0.50, 0.37).
+FITTED_DENOISE_STRENGTH = 0.0
+#: Veiling glare: fraction of the light the lens spreads evenly over the frame. ASSUMPTION: 1 %, the
+#: order of ISO 9358 veiling glare indices of small coated multi-element lenses (a fact of lens
+#: design, not of this lens: its glare is not published and the stream facts cannot separate it
+#: from the ISP's black offset, which is fitted with this value fixed).
+VEILING_GLARE_FRACTION = 0.01
+
+
+@dataclass(frozen=True)
+class MtfConfig:
+    """``[sensor.mtf]``: the lens and pixel transfer functions (:mod:`mirrorbench.sensor.mtf`)
+    beyond the render's box filter (which is the ISP's area-averaging crop-and-scale)."""
+
+    enabled: bool = spec(True, doc="blur the light by diffraction, aberration and the pixel aperture")
+    diffraction: bool = spec(True, doc="Airy OTF at sensor.f_number and sensor.wavelength_m")
+    aberration_sigma_um: float = spec(FITTED_ABERRATION_SIGMA_UM, lo=0.0, hi=20.0,
+                                      doc="residual aberration, Gaussian sigma on the sensor (fitted)")
+    pixel_fill: float = spec(1.0, lo=0.0, hi=1.0,
+                             doc="native pixel aperture side / pitch (microlenses: ~1); 0 = no term")
+
+
+@dataclass(frozen=True)
+class FlareConfig:
+    """``[sensor.flare]``: veiling glare, a fraction of the frame's light spread evenly."""
+
+    enabled: bool = spec(True)
+    veiling_glare: float = spec(VEILING_GLARE_FRACTION, lo=0.0, hi=0.5,
+                                doc="fraction of the light spread evenly over the frame (assumption)")
+
+
+@dataclass(frozen=True)
+class IspConfig:
+    """``[sensor.isp]``: what the ISP does to the raw signal before the tone curve and the encoder."""
+
+    demosaic: str = spec("native_bilinear", choices=("none", "native_bilinear"),
+                         doc="bilinear demosaic of the native BGGR mosaic (its mean transfer, after noise)")
+    black_offset: float = spec(FITTED_BLACK_OFFSET, lo=0.0, hi=0.5,
+                               doc="fraction of full scale subtracted after the black level (fitted)")
+    denoise: str = spec("bilateral", choices=("none", "bilateral"),
+                        doc="spatial noise reduction: bilateral on the variance-stabilised signal")
+    denoise_strength: float = spec(FITTED_DENOISE_STRENGTH, lo=0.0, hi=20.0,
+                                   doc="range sigma in noise sigmas (0 = off; fitted)")
+    denoise_radius_px: float = spec(1.5, lo=0.5, hi=10.0, doc="spatial sigma, stream pixels")
+    temporal_weight: float = spec(1.0, lo=0.01, hi=1.0,
+                                  doc="temporal NR: weight of the new frame in the running mean (1 = off)")
+    temporal_threshold: float = spec(3.0, lo=0.0, hi=100.0,
+                                     doc="temporal NR: a pixel that changed by more noise sigmas restarts")
+    sharpen_amount: float = spec(0.0, lo=0.0, hi=5.0,
+                                 doc="unsharp mask on luma; 0 from the facts (no visible overshoot, < 1 %)")
+    sharpen_sigma_px: float = spec(1.0, lo=0.3, hi=5.0, doc="unsharp mask Gaussian sigma, stream pixels")
+
+
 @dataclass(frozen=True)
 class SensorConfig:
     """Exposure, Poisson-Gaussian noise, black level, ADC and tone curve of the Tello-class sensor.
@@ -119,6 +182,9 @@ class SensorConfig:
                                 doc="native pixel pitch (1.98 mm / 1860 px, config.tello)")
     wavelength_m: float = spec(550e-9, lo=300e-9, hi=1100e-9, doc="photon energy hc/lambda per channel")
     blur: BlurConfig = field(default_factory=BlurConfig)
+    mtf: MtfConfig = field(default_factory=MtfConfig)
+    flare: FlareConfig = field(default_factory=FlareConfig)
+    isp: IspConfig = field(default_factory=IspConfig)
 
 
 @dataclass(frozen=True)

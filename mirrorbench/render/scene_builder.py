@@ -149,6 +149,19 @@ def marker_reflectance(texture_u8: np.ndarray) -> np.ndarray:
     return np.repeat(r[..., None], 3, axis=-1).astype(np.float32)
 
 
+def _plane_reflectance(p: dict) -> np.ndarray:
+    """A textured plane's linear diffuse reflectance (H, W, 3): its ``reflectance`` (linear floats
+    in [0, 1], e.g. a print's ink and paper) when given, else its sRGB ``image`` decoded as is."""
+    if p.get("reflectance") is not None:
+        r = np.asarray(p["reflectance"], dtype=np.float32)
+        if r.ndim == 2:
+            r = np.repeat(r[..., None], 3, axis=-1)
+        if r.ndim != 3 or r.shape[2] != 3 or not np.all((r >= 0) & (r <= 1)):
+            raise InputError(f"textured plane {p.get('name')!r}: reflectance must be (H, W[, 3]) in [0, 1]")
+        return np.ascontiguousarray(r)
+    return textures.image_to_linear_rgb(p["image"])
+
+
 def T_cam_mirror_rect(geom) -> tuple[np.ndarray, np.ndarray]:
     """(T_cam_rect, normal_cam): the mirror rectangle's transform in the camera frame (local +z =
     the mirror normal toward the lens, the reflective side) and that normal."""
@@ -300,7 +313,8 @@ def build_scene_dict(scene, camera, geom, T_world_cam: np.ndarray, T_world_marke
     at ``T_world_marker``; ``sensor`` is the sensor entry (see :mod:`mirrorbench.render.camera_plugin`).
 
     ``textured_planes``: ``[{"name", "image" (uint8 HxW or HxWx3, sRGB), "size_m": (w, h),
-    "T_world_plane": 4x4, optional "filter": "nearest"|"bilinear"}]`` (plane frame: x right, y up =
+    "T_world_plane": 4x4, optional "filter": "nearest"|"bilinear", optional "reflectance": linear
+    (H, W[, 3]) floats instead of the image}]`` (plane frame: x right, y up =
     image top, z out of the face, centred). The image is decoded from sRGB to a linear diffuse
     reflectance as is (255 -> 1.0), unlike the marker's print reflectances.
     """
@@ -382,8 +396,8 @@ def build_scene_dict(scene, camera, geom, T_world_cam: np.ndarray, T_world_marke
         T0 = np.asarray(p.get("T_world_plane", np.eye(4)), dtype=float)
         d[key] = {"type": "rectangle", "to_world": _xf(T0 @ T_plane_rect),
                   "bsdf": {"type": "diffuse",
-                           "reflectance": _bitmap(textures.image_to_linear_rgb(p["image"]),
-                                                  p.get("filter", "nearest"), wrap="clamp")}}
+                           "reflectance": _bitmap(_plane_reflectance(p), p.get("filter", "nearest"),
+                                                  wrap="clamp")}}
         spec.movables.append(Movable(key, f"plane:{name}", T_plane_rect))
 
     d["integrator"] = {"type": "path", "max_depth": int(spec.max_depth), "rr_depth": int(spec.rr_depth)}

@@ -38,6 +38,9 @@ import numpy as np
 from mirrorbench import colour as _colour
 from mirrorbench.errors import InputError
 from mirrorbench.config.sensor import SensorConfig
+from mirrorbench.sensor.denoise import TemporalNR, bilateral, unsharp_luma
+from mirrorbench.sensor.flare import veiling_glare
+from mirrorbench.sensor.mtf import apply_demosaic, apply_optics, demosaic_otf
 
 PLANCK_J_S = 6.62607015e-34
 LIGHT_SPEED_M_S = 299792458.0
@@ -79,14 +82,19 @@ def encode_srgb8(linear_rgb: np.ndarray) -> np.ndarray:
     return _to_uint8(srgb_oetf(np.nan_to_num(a, nan=0.0, posinf=1.0, neginf=0.0)))
 
 
-def apply_tone(s: np.ndarray, cfg: SensorConfig) -> np.ndarray:
-    """Normalised sensor signal s in [0, 1] -> uint8 through the configured tone curve."""
+def tone_curve(s: np.ndarray, cfg: SensorConfig) -> np.ndarray:
+    """Normalised sensor signal s in [0, 1] -> encoded [0, 1] float32 (the configured tone curve)."""
     if cfg.tone == "srgb":
-        return _to_uint8(srgb_oetf(s))
+        return srgb_oetf(s)
     s = np.clip(np.asarray(s, dtype=np.float32), 0.0, 1.0)
     if cfg.tone == "gamma":
-        return _to_uint8(np.power(s, np.float32(1.0 / cfg.gamma)))
-    return _to_uint8(s)
+        return np.power(s, np.float32(1.0 / cfg.gamma))
+    return s
+
+
+def apply_tone(s: np.ndarray, cfg: SensorConfig) -> np.ndarray:
+    """Normalised sensor signal s in [0, 1] -> uint8 through the configured tone curve."""
+    return _to_uint8(tone_curve(s, cfg))
 
 
 # --------------------------------------------------------------------------- physics helpers
@@ -184,7 +192,10 @@ class SensorPipeline:
         self.k_rad = radiometric_e_per_s(self.cfg)
         self.fw_e = effective_full_well_e(self.cfg)
         self.read_e = effective_read_noise_e(self.cfg)
+        self.binning = math.sqrt(self.cfg.pixels_per_stream_pixel)
         self._vmap = {}
+        self._noise_gain = None
+        self._temporal = TemporalNR(self.cfg.isp.temporal_weight, self.cfg.isp.temporal_threshold)
         self.reset()
 
     # ------------------------------------------------------------------ exposure state
@@ -193,6 +204,7 @@ class SensorPipeline:
         self._last_index = None
         self._log_E = None       # log of the normalised exposure of the next frame (fraction of FS per unit L)
         self.last_info: dict = {}
+        self._temporal.reset()
 
     def _split_exposure(self, E: float) -> tuple[float, float]:
         """Normalised exposure E (full-scale fraction per unit L) -> (exposure time s, analog gain)."""
@@ -260,11 +272,13 @@ class SensorPipeline:
             raise InputError(f"sensor: expected a linear RGB image (H, W, 3), got shape {L.shape}")
         L = np.nan_to_num(np.maximum(L, 0.0), nan=0.0, posinf=0.0)
         if self._last_index is not None and frame_index != self._last_index + 1:
-            self._log_E = None  # out-of-order frame: the AE restarts on it
+            self._log_E = None  # out-of-order frame: the AE and the temporal NR restart on it
+            self._temporal.reset()
         V = self._vignetting(*L.shape[:2])
         k_e, t, gain = self.current_exposure(L, V)
         rng = frame_rng(self.seed, frame_index)
-        e = (L * V[..., None] if V is not None else L).astype(np.float64) * k_e
+        E = self.optics(L * V[..., None] if V is not None else L)
+        e = E.astype(np.float64) * k_e
         if c.bayer:
             e = mosaic_bggr(e)
         if c.shot_noise:
@@ -289,17 +303,68 @@ class SensorPipeline:
         self._last_index = int(frame_index)
         return dn
 
-    def develop(self, dn: np.ndarray) -> np.ndarray:
-        """Raw DN -> uint8 RGB: black-level subtraction, normalisation, tone curve."""
+    def optics(self, irradiance: np.ndarray) -> np.ndarray:
+        """Linear irradiance (H, W, 3) at the sensor after the lens and pixel transfer functions
+        (``[sensor.mtf]``) and veiling glare (``[sensor.flare]``); the render is the scene's."""
         c = self.cfg
-        s = (dn - c.black_level_dn) / (2**c.adc_bits - 1 - c.black_level_dn)
-        return apply_tone(s.astype(np.float32), c)
+        E = np.asarray(irradiance, dtype=np.float32)
+        if c.mtf.enabled:
+            native = c.pixel_pitch_m
+            E = apply_optics(E, f_number=c.f_number, wavelength_m=c.wavelength_m,
+                             stream_pitch_m=native * self.binning,
+                             aberration_sigma_m=c.mtf.aberration_sigma_um * 1e-6,
+                             pixel_side_m=c.mtf.pixel_fill * native, diffraction=c.mtf.diffraction)
+            E = np.maximum(E, 0.0)
+        if c.flare.enabled:
+            E = veiling_glare(E, c.flare.veiling_glare)
+        return E
+
+    def noise_model(self) -> tuple[float, float]:
+        """(a, b) of ``var(s) = a s + b`` for the normalised raw signal s of the last frame, after
+        demosaicing (its noise gain included)."""
+        c = self.cfg
+        g = self.last_info.get("dn_per_e", dn_per_electron(c, 1.0))
+        fs = 2**c.adc_bits - 1 - c.black_level_dn
+        a = g / fs
+        b = (g * self.read_e / fs) ** 2 + (1.0 / 12.0 if c.quantize else 0.0) / fs**2
+        k = self._demosaic_noise_gain() if c.isp.demosaic == "native_bilinear" and not c.bayer else 1.0
+        return a * k, b * k
+
+    def _demosaic_noise_gain(self) -> float:
+        """Mean |OTF|^2 of the green demosaic transfer: the factor it leaves of white noise's variance."""
+        if self._noise_gain is None:
+            fx, fy = np.meshgrid(np.fft.fftfreq(64), np.fft.fftfreq(64))
+            g, _ = demosaic_otf(fx, fy, self.binning)
+            self._noise_gain = float(np.mean(g**2))
+        return self._noise_gain
+
+    def develop(self, dn: np.ndarray) -> np.ndarray:
+        """Raw DN -> uint8 RGB: black-level subtraction, normalisation, demosaic, temporal and
+        spatial noise reduction, the ISP's black offset, tone curve, sharpening (``[sensor.isp]``)."""
+        c, isp = self.cfg, self.cfg.isp
+        s = ((dn - c.black_level_dn) / (2**c.adc_bits - 1 - c.black_level_dn)).astype(np.float32)
+        if isp.demosaic == "native_bilinear" and not c.bayer:
+            s = apply_demosaic(s, self.binning)
+        if isp.temporal_weight < 1.0 or (isp.denoise == "bilateral" and isp.denoise_strength > 0):
+            a, b = self.noise_model()
+            s = self._temporal(s, a, b)
+            if isp.denoise == "bilateral":
+                s = bilateral(s, a, b, isp.denoise_strength, isp.denoise_radius_px)
+        if isp.black_offset > 0:
+            s = (s - np.float32(isp.black_offset)) / np.float32(1.0 - isp.black_offset)
+        v = tone_curve(s, c)
+        if isp.sharpen_amount > 0:
+            v = unsharp_luma(v, isp.sharpen_amount, isp.sharpen_sigma_px)
+        return _to_uint8(v)
 
     def _is_identity(self) -> bool:
-        c = self.cfg
+        c, isp = self.cfg, self.cfg.isp
         return (c.exposure == "unit" and c.exposure_scale == 1.0 and not c.shot_noise
                 and self.read_e == 0 and not c.quantize and c.vignetting == "none" and not c.bayer
-                and c.tone == "srgb")
+                and c.tone == "srgb" and not c.mtf.enabled
+                and not (c.flare.enabled and c.flare.veiling_glare > 0) and isp.demosaic == "none"
+                and isp.black_offset == 0 and isp.temporal_weight >= 1.0
+                and not (isp.denoise == "bilateral" and isp.denoise_strength > 0) and isp.sharpen_amount == 0)
 
     def __call__(self, linear_rgb: np.ndarray, frame_index: int = 0) -> np.ndarray:
         """Linear render -> uint8 RGB as the sensor would deliver it (clean when disabled)."""
