@@ -271,3 +271,39 @@ def test_contour_census_reports_vertices_and_the_failing_test(rig):
     assert c["stage"] == "vertices" and c["vertices"] > 4
     # nothing there
     assert cra.contour_census(floor, far, "forward") == {"vertices": -1, "stage": "no contour"}
+
+
+# ----------------------------------------------------------------------------- what the runner hands it
+def test_runner_hands_the_authors_loop_the_rgb_frame_and_the_others_gray(tmp_path, monkeypatch):
+    from mirrorbench.bench import runner
+    from mirrorbench.bench.experiment import load_experiment
+    from mirrorbench.config.scene import load_scene
+    from mirrorbench.dataset.writer import encode_png
+    import pandas as pd
+
+    assert AuthorsDetector.frame_input == "rgb"
+    rgb = _tinted(paste_marker(background(), square_corners_px((480, 560), 110, 0.6)))
+    (tmp_path / "f.png").write_bytes(encode_png(rgb))        # the dataset writer's PNG (RGB)
+    seen = {}
+
+    class Recorder:
+        def __init__(self, name):
+            self.name = name
+            self.frame_input = "rgb" if name == "opencv+cra_authors" else "gray"
+
+        def detect(self, img):
+            seen[self.name] = img
+            return []
+
+    monkeypatch.setattr(runner, "make_detector", lambda name, *a: Recorder(name))
+    exp = load_experiment("experiments/table1.toml")
+    gt = pd.DataFrame([{"frame": 0, "image": "f.png", "marker": "outer", "marker_id": 35, "view": "forward",
+                        "in_view": True, "side_px": 110.0, "distance_m": 2.0,
+                        "corners_px": square_corners_px((480, 560), 110, 0.6).ravel().tolist()}])
+    rows = ([], [], [])
+    runner._evaluate_point(exp, 0, load_scene("scenes/table1_indoor.toml"), tmp_path, gt, *rows)
+    assert np.array_equal(seen["opencv+cra_authors"], rgb)   # as djitellopy delivers it
+    gray = cv2.imread(str(tmp_path / "f.png"), cv2.IMREAD_GRAYSCALE)
+    for name in set(exp.detectors) - {"opencv+cra_authors"}:
+        assert np.array_equal(seen[name], gray), name         # unchanged: the PNG's gray
+    assert len(rows[0]) == len(exp.detectors)

@@ -101,7 +101,8 @@ def make_detector(name: str, camera, geometry, marker=None):
     """Detector by experiment name: ``opencv`` (OpenCV ArUco in both views), ``opencv+cra`` (the
     fused coarse-to-fine detector, CRA when OpenCV misses), ``opencv+cra_authors`` (the authors'
     loop: OpenCV on the split-and-flipped frame, then their CRA on the whole frame,
-    :class:`mirrorbench.detect.authors.AuthorsDetector`), ``cra`` (CRA alone), ``gt``."""
+    :class:`mirrorbench.detect.authors.AuthorsDetector`; it is handed the RGB frame, the others
+    the gray one), ``cra`` (CRA alone), ``gt``."""
     if name == "gt":
         return GroundTruthDetector()
     from mirrorbench import detect
@@ -238,14 +239,19 @@ def _evaluate_point(exp, pi: int, sc, ds: Path, gt, frame_rows: list, det_rows: 
     cam, geom, T_body_cam = evaluation_models(sc, exp.evaluate)
     marker = marker_model(sc)
     detectors = {name: make_detector(name, cam, geom, marker) for name in exp.detectors}
+    # the authors' loop takes the RGB frame as djitellopy delivers it (its colour conversions are
+    # theirs); every other detector the gray frame
+    rgb_input = {name for name, det in detectors.items() if getattr(det, "frame_input", "gray") == "rgb"}
     for fi, g_frame in gt.groupby("frame", sort=True):
         gt_rows = g_frame.to_dict("records")
         for g in gt_rows:
             g["corners_px"] = _array(g["corners_px"], (4, 2))
-        img = _read_gray(ds / gt_rows[0]["image"])
+        gray = _read_gray(ds / gt_rows[0]["image"])
+        rgb = _read_rgb(ds / gt_rows[0]["image"]) if rgb_input else None
         for name, det in detectors.items():
             if isinstance(det, GroundTruthDetector):
                 det.gt_rows = gt_rows
+            img = rgb if name in rgb_input else gray
             t1, c1 = time.perf_counter(), time.process_time()
             dets = det.detect(img)
             det_wall, det_time = time.perf_counter() - t1, time.process_time() - c1
@@ -542,6 +548,17 @@ def _read_gray(path: Path) -> np.ndarray:
     if img is None:
         raise InputError(f"cannot read image {path}")
     return img
+
+
+def _read_rgb(path: Path) -> np.ndarray:
+    """The frame as an RGB uint8 array (H, W, 3): what djitellopy delivers (a gray PNG gives three
+    equal channels)."""
+    import cv2
+
+    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if img is None:
+        raise InputError(f"cannot read image {path}")
+    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
 
 
 def _with_point_cols(df, point_df):

@@ -56,7 +56,16 @@ class AuthorsDetector:
         Half-window of their ``cornerSubPix`` on decoded corners (0: keep OpenCV's corners).
     keep_unknown : bool
         Also report decoded IDs that are not the nested marker's.
+
+    Attributes
+    ----------
+    frame_input : str
+        ``'rgb'``: the frame this loop expects, the RGB array djitellopy delivers (its two colour
+        conversions are theirs). The benchmark runner hands it the RGB frame, the other
+        detectors the gray one; a gray frame works too (both conversions are then the identity).
     """
+
+    frame_input = "rgb"
 
     def __init__(self, camera, mirror_geometry=None, marker: NestedMarker | None = None,
                  cra_params: CRAParams | None = None, split_line_px: int = 2, subpix_win: int = 5,
