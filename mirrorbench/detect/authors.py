@@ -12,7 +12,8 @@ Per frame (docs/facts.md, "Facts from the authors' public code"; each constant a
 4. when it decodes anything: every marker's corners are refined with ``cv2.cornerSubPix`` on the
    split-and-flipped gray image (window 5 x 5, 30 iterations or 0.001 px: what their pose code
    does before R-PnP, ``subpix_win``); the view of ALL of them is decided from the first
-   marker's first corner (row > H // 2: forward, < H // 2: mirror, = H // 2: neither), and in the
+   marker's first corner as OpenCV returned it, before that refinement (row > H // 2: forward,
+   < H // 2: mirror, = H // 2: neither), and in the
    mirror view rows are mapped back with H // 2 - y - 1;
 5. only when nothing decoded: the authors' CRA (:meth:`CRAParams.authors`) on the whole,
    UNFLIPPED frame as given (the RGB frame; their conversion gives the standard luma there):
@@ -101,6 +102,8 @@ class AuthorsDetector:
         corners, ids, _ = self.aruco.detectMarkers(flipped)
         if ids is not None and len(ids) == 0:
             ids = None  # OpenCV >= 5 returns an empty array where 4.x (theirs) returned None
+        # their view test reads OpenCV's first corner before their pose code refines it
+        y0 = float(np.asarray(corners[0]).reshape(4, 2)[0, 1]) if ids is not None else 0.0
         if ids is not None and self.subpix_win > 0:
             crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 30, 0.001)
             win = (self.subpix_win, self.subpix_win)
@@ -110,7 +113,6 @@ class AuthorsDetector:
         self.stats["opencv_time_s"] += time.perf_counter() - t0
         if ids is None:
             return [], False
-        y0 = float(np.asarray(corners[0]).reshape(4, 2)[0, 1])
         view = "forward" if y0 > half else "mirror" if y0 < half else None
         if view is None:
             return [], True
