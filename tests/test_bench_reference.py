@@ -205,8 +205,12 @@ def test_paired_report_counts_match_a_recount_of_the_frames(paired_run):
     assert pooled["rate_b"] > pooled["rate_a"]
     text = (out / "README.md").read_text()
     assert "rendered at 1024 spp" in text and f"over {int(pooled['n'])} pairs" in text
-    assert ("**a significant difference at the 0.05 level**" in text) == bool(pooled["p_mcnemar"] < 0.05
-                                                                             or pooled["err_p_wilcoxon"] < 0.05)
+    # the detection verdict: "equivalent" only where the TOST shows it, "different" only where McNemar does
+    verdict = ("equivalent within 0.05" if pooled["tost_equivalent"] else
+               "different" if pooled["p_mcnemar"] < 0.05 else "not shown equivalent within 0.05 (nor different)")
+    assert f"the detection rates are **{verdict}" in text
+    assert ("**equivalent within 0.05" in text) == bool(pooled["tost_equivalent"])
+    assert ("**a significant difference at the 0.05 level**" in text) == bool(pooled["err_p_wilcoxon"] < 0.05)
     # the noise budget measured by `run` (stand-in) is shown per point and region
     nb = pd.read_csv(out / "noise_budget.csv")
     assert list(nb["rig.distance_m"]) == [2.6, 2.6, 2.8, 2.8] and "| 2.6000 | lit_floor | 0.0200 | 0.0130 |" in text
@@ -250,3 +254,61 @@ def test_frame_memo_returns_what_the_renderer_would():
     assert r.n == 4
     m.render(T, spp=4, seed=2, crop=(0, 0, 2, 2))          # windows always render
     assert r.n == 5
+
+
+SWEEP_EXP = f"""
+name = "sweep"
+scene = "{SCENE}"
+report = "spp_convergence"
+frames = 6
+detectors = ["opencv"]
+solvers = ["ippe_square"]
+[scene_overrides]
+camera.scale = 0.5
+camera.aperture_radius_m = 0.0
+motion.jitter_position_m = 0.001
+[sweep]
+"render.spp" = [16, 1024]
+"rig.distance_m" = [2.6]
+[analysis]
+reference_spp = 1024
+"""
+
+
+def test_spp_sweep_report_calls_equivalence_only_where_the_tost_shows_it(tmp_path):
+    """The render.spp sweep design: each spp against the reference spp, with the TOST columns and
+    a headline that names an spp only when every comparison from it on is shown equivalent."""
+    from mirrorbench.bench import runner
+    from mirrorbench.cli import main
+
+    (tmp_path / "sweep.toml").write_text(SWEEP_EXP)
+    mp = pytest.MonkeyPatch()
+    made = {}
+
+    def get(self, scene):
+        if self.renderer is None:
+            self.renderer = made.setdefault("r", _MarkerRenderer(scene))
+        return self.renderer
+
+    import sys
+    import types
+
+    mp.setattr(runner.RendererPool, "get", get)
+    mp.setitem(sys.modules, "mirrorbench.sensor.noise_budget", types.SimpleNamespace(  # no Mitsuba noise budget
+        noise_budget=lambda *a, **k: pd.DataFrame({"region": ["lit_floor"], "render_noise_rel": [0.02],
+                                                   "sensor_shot_noise_rel": [0.013]})))
+    try:
+        rc = main(["run", str(tmp_path / "sweep.toml"), "--out", str(tmp_path / "out"), "--cache",
+                   str(tmp_path / "cache"), "--no-progress"])
+    finally:
+        mp.undo()
+    assert rc == 0
+    out = tmp_path / "out"
+    tab = pd.read_csv(out / "spp_convergence.csv")
+    assert list(tab["spp"]) == [16] and {"tost_p", "tost_equivalent", "tost_power", "tost_n_for_power"} <= set(tab)
+    text = (out / "README.md").read_text()
+    if tab["tost_equivalent"].all():
+        assert "**The lowest spp from which every detection comparison is equivalent" in text
+    else:
+        assert "**No spp below 1024 is shown equivalent to it within 0.05 in every detection comparison**" in text
+    assert f"{int(tab['tost_equivalent'].sum())} shown equivalent" in text

@@ -52,6 +52,90 @@ def test_newcombe_interval_at_identical_outcomes_is_symmetric_about_zero():
     assert all(math.isnan(v) for v in analysis.newcombe_paired_ci(0, 0, 0, 0))
 
 
+# ----------------------------------------------------------------------------- equivalence (TOST)
+def _pairs(n10, n01, n11, n00):
+    a = np.r_[np.ones(n10), np.zeros(n01), np.ones(n11), np.zeros(n00)].astype(bool)
+    b = np.r_[np.zeros(n10), np.ones(n01), np.ones(n11), np.zeros(n00)].astype(bool)
+    return a, b
+
+
+@pytest.mark.parametrize("n10, n01, n11, n00, equivalent", [(13, 6, 125, 16, False),   # the spp study's forward view
+                                                            (30, 25, 1700, 245, True),
+                                                            (2, 9, 40, 9, False)])
+def test_tost_paired_is_two_one_sided_t_tests_by_hand(n10, n01, n11, n00, equivalent):
+    """d = (n10 - n01) / n, s^2 = (n10 + n01 - n d^2) / (n - 1); the TOST p is the larger of
+    P(T > (d + m) / se) and P(T < (d - m) / se) with n - 1 degrees of freedom."""
+    from scipy import stats
+
+    a, b = _pairs(n10, n01, n11, n00)
+    n, m = len(a), 0.05
+    d = (n10 - n01) / n
+    se = math.sqrt((n10 + n01 - n * d * d) / (n - 1) / n)
+    p = max(stats.t.sf((d + m) / se, n - 1), stats.t.cdf((d - m) / se, n - 1))
+    t95 = stats.t.ppf(0.95, n - 1)
+    r = analysis.tost_paired(a, b, m)
+    assert r["tost_method"] == "paired t" and r["tost_discordant"] == n10 + n01
+    assert r["tost_p"] == pytest.approx(p, rel=1e-9)
+    assert (r["tost_ci_lo"], r["tost_ci_hi"]) == pytest.approx((d - t95 * se, d + t95 * se), rel=1e-9)
+    assert r["tost_equivalent"] is equivalent
+    assert equivalent == bool(p < 0.05) == bool(-m < r["tost_ci_lo"] and r["tost_ci_hi"] < m)
+
+
+def test_tost_power_and_sample_size_against_a_simulation():
+    """At a true difference of 0 with 6 % discordant pairs (3 % each way): the stated power of n
+    pairs is the rejection rate of the TOST on simulated samples, and n_for_power reaches 80 %."""
+    from scipy import stats
+
+    rng = np.random.default_rng(4)
+    p_disc, m = 0.06, 0.05
+    for n in (150, 300):
+        sims = 4000
+        c = rng.multinomial(n, [p_disc / 2, p_disc / 2, 1 - p_disc], size=sims)
+        d = (c[:, 0] - c[:, 1]) / n
+        s2 = (c[:, 0] + c[:, 1] - n * d * d) / (n - 1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            se = np.sqrt(s2 / n)
+            p = np.maximum(stats.t.sf((d + m) / se, n - 1), stats.t.cdf((d - m) / se, n - 1))
+        sim_power = float(np.mean(np.where(se > 0, p, 1.0) < 0.05))
+        assert analysis.tost_power_paired(p_disc, n, m) == pytest.approx(sim_power, abs=0.04), n
+    n80 = analysis.tost_n_paired(p_disc, m)
+    assert analysis.tost_power_paired(p_disc, n80, m) >= 0.8 > analysis.tost_power_paired(p_disc, n80 - 1, m)
+    # the spp study's forward view: 19 discordant of 160
+    assert analysis.tost_power_paired(19 / 160, 160, m) == pytest.approx(0.145, abs=0.005)
+    assert analysis.tost_n_paired(19 / 160, m) == 409
+
+
+def test_tost_without_discordant_pairs_uses_the_exact_bound():
+    """No discordant pair: |difference| <= discordance rate <= 1 - alpha^(1/n) (exact, one-sided);
+    statsmodels' t-test would return p = 0 (no variance) and call 32 pairs equivalent."""
+    a, b = _pairs(0, 0, 32, 0)
+    r = analysis.tost_paired(a, b, 0.05)
+    assert r["tost_method"] == "exact bound" and not r["tost_equivalent"]
+    assert r["tost_ci_hi"] == pytest.approx(1 - 0.05 ** (1 / 32)) and r["tost_ci_lo"] == -r["tost_ci_hi"]
+    assert r["tost_p"] == pytest.approx(0.95 ** 32) and r["tost_n_for_power"] == 59 and r["tost_power"] == 0.0
+    r59 = analysis.tost_paired(*_pairs(0, 0, 50, 9), 0.05)
+    assert r59["tost_equivalent"] and r59["tost_ci_hi"] < 0.05 < 1 - 0.05 ** (1 / 58)
+
+
+def test_hand_written_wilson_and_mcnemar_agree_with_statsmodels():
+    """statsmodels computes the same intervals and p-values to rounding (not bit for bit: up to
+    4e-16 apart, and its Wilson upper bound at k = n can be 0.9999999999999999 where ours is 1),
+    so the project keeps its own and this pins them to the reference implementation."""
+    from statsmodels.stats.contingency_tables import mcnemar
+    from statsmodels.stats.proportion import proportion_confint
+
+    from mirrorbench.bench.scoring import wilson_ci
+
+    for n in (1, 4, 7, 20, 32, 160, 333):
+        for k in range(n + 1):
+            assert wilson_ci(k, n) == pytest.approx(proportion_confint(k, n, alpha=0.05, method="wilson"), abs=1e-12)
+        assert wilson_ci(n, n)[1] == 1.0 and wilson_ci(0, n)[0] >= 0.0
+    for n10 in range(0, 40):
+        for n01 in range(0, 40):
+            ref = mcnemar([[0, n10], [n01, 0]], exact=True).pvalue
+            assert analysis.mcnemar_exact(n10, n01) == pytest.approx(ref, abs=1e-12)
+
+
 # ----------------------------------------------------------------------------- paired error
 def test_paired_error_sees_a_shift_and_not_noise():
     rng = np.random.default_rng(3)

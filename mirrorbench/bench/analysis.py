@@ -263,6 +263,86 @@ def paired_detection(a, b) -> dict:
             "p_mcnemar": mcnemar_exact(n10, n01)}
 
 
+def tost_power_paired(p_discordant: float, n: int, margin: float, alpha: float = 0.05) -> float:
+    """Power of :func:`tost_paired` to show equivalence within +/- ``margin`` when the true
+    difference is 0 and a fraction ``p_discordant`` of the pairs is discordant (the per-pair
+    difference then has variance ``p_discordant``). Each one-sided t-test has power P1 =
+    ``statsmodels`` ``TTestPower().power(margin / sd, n, alpha, 'larger')``; the TOST's power at a true
+    difference of 0 is 2 P1 - 1 (exact for a z-test, a close lower bound for the t-test), 0 when that
+    is negative. NaN when ``p_discordant`` is 0 or n < 2 (no variance to plan with)."""
+    from statsmodels.stats.power import TTestPower
+
+    if not (p_discordant > 0) or n < 2:
+        return math.nan
+    p1 = float(TTestPower().power(effect_size=margin / math.sqrt(p_discordant), nobs=n, alpha=alpha,
+                                  alternative="larger"))
+    return max(0.0, 2 * p1 - 1)
+
+
+def tost_n_paired(p_discordant: float, margin: float, power: float = 0.8, alpha: float = 0.05) -> int:
+    """Pairs that :func:`tost_paired` needs for ``power`` at a true difference of 0 (the inverse of
+    :func:`tost_power_paired`: each one-sided test at power (1 + ``power``) / 2, solved with
+    ``statsmodels`` ``TTestPower().solve_power``, rounded up). For ``p_discordant`` = 0: the n at which
+    0 discordant pairs of n put the exact one-sided upper bound of the discordance rate below ``margin``
+    (1 - alpha^(1/n) < margin)."""
+    from statsmodels.stats.power import TTestPower
+
+    if not (p_discordant > 0):
+        return int(math.floor(math.log(alpha) / math.log(1 - margin))) + 1
+    n = TTestPower().solve_power(effect_size=margin / math.sqrt(p_discordant), power=(1 + power) / 2, alpha=alpha,
+                                 alternative="larger")
+    return int(math.ceil(float(np.squeeze(n))))
+
+
+def tost_paired(a, b, margin: float, alpha: float = 0.05, power: float = 0.8) -> dict:
+    """Equivalence test (TOST, two one-sided tests) of paired 0/1 outcomes: is the difference of
+    rates ``mean(a) - mean(b)`` within +/- ``margin``?
+
+    The per-pair differences a_i - b_i (-1, 0, 1) go through ``statsmodels``
+    ``ttost_paired(a, b, -margin, margin)``: ``tost_p`` is the larger of the two one-sided p-values,
+    ``equivalent`` = ``tost_p < alpha``, the same as the (1 - 2 alpha) t-interval of the mean
+    difference (``ci_lo``, ``ci_hi``; ``DescrStatsW.tconfint_mean``) lying inside the margin. Also the
+    design's power at a true difference of 0 with the observed discordance (``power``,
+    :func:`tost_power_paired`) and the pairs 80 % would need (``n_for_power``, :func:`tost_n_paired`).
+
+    With no discordant pair the differences have no variance and the t-test is undefined
+    (statsmodels returns p = 0); then (``method`` "exact bound") the test is the exact one-sided
+    (1 - alpha) Clopper-Pearson upper bound of the discordance rate, which bounds |difference|:
+    equivalent when it is below ``margin`` (a valid level-alpha test: |difference| >= margin
+    implies a discordance rate >= margin); ``tost_p`` is then P(0 discordant | rate = margin) =
+    (1 - margin)^n, the interval is +/- that bound and ``power`` is 1 or 0 as the bound is below
+    ``margin`` or not (at a true discordance of 0)."""
+    from statsmodels.stats.proportion import proportion_confint
+    from statsmodels.stats.weightstats import DescrStatsW, ttost_paired
+
+    a = np.asarray(a, float)
+    b = np.asarray(b, float)
+    if a.shape != b.shape:
+        raise ValueError("tost_paired: a and b must have the same length")
+    n = len(a)
+    out = {"tost_margin": float(margin), "tost_n": n, "tost_p": math.nan, "tost_ci_lo": math.nan,
+           "tost_ci_hi": math.nan, "tost_equivalent": False, "tost_method": "none",
+           "tost_power": math.nan, "tost_n_for_power": -1, "tost_discordant": 0}
+    if n < 2:
+        return out
+    d = a - b
+    n_disc = int(np.count_nonzero(d))
+    out["tost_discordant"] = n_disc
+    if n_disc == 0:
+        ub = float(proportion_confint(0, n, alpha=2 * alpha, method="beta")[1])   # one-sided 1 - alpha
+        out.update(tost_method="exact bound", tost_p=float((1 - margin) ** n), tost_ci_lo=-ub, tost_ci_hi=ub,
+                   tost_equivalent=bool(ub < margin), tost_power=1.0 if ub < margin else 0.0,
+                   tost_n_for_power=tost_n_paired(0.0, margin, power, alpha))
+        return out
+    p, _, _ = ttost_paired(a, b, -margin, margin)
+    lo, hi = DescrStatsW(d).tconfint_mean(alpha=2 * alpha)
+    p_disc = n_disc / n
+    out.update(tost_method="paired t", tost_p=float(p), tost_ci_lo=float(lo), tost_ci_hi=float(hi),
+               tost_equivalent=bool(p < alpha), tost_power=tost_power_paired(p_disc, n, margin, alpha),
+               tost_n_for_power=tost_n_paired(p_disc, margin, power, alpha))
+    return out
+
+
 def paired_error(x, y, n_boot: int = 2000, seed: int = 0, conf: float = 0.95) -> dict:
     """Paired comparison of an error measured on the same items under two conditions (``x`` - ``y``,
     e.g. corner RMSE at the default spp minus at the reference): n, median of each, median of the
@@ -432,7 +512,8 @@ def with_points(df, info):
     return df.drop(columns=drop).merge(pdf, on="point", how="left")
 
 
-def paired_summary(outcomes, frames, group_cols, cond_col: str, a, b, n_boot: int = 2000, seed: int = 0):
+def paired_summary(outcomes, frames, group_cols, cond_col: str, a, b, n_boot: int = 2000, seed: int = 0,
+                   tost_margin: float | None = None):
     """Paired comparison of condition ``cond_col == a`` against ``cond_col == b`` on the same frames.
 
     ``outcomes``: :func:`frame_outcomes` rows with the sweep values (:func:`with_points`);
@@ -441,7 +522,8 @@ def paired_summary(outcomes, frames, group_cols, cond_col: str, a, b, n_boot: in
     marker is not visible under either condition are left out. Per ``group_cols`` x detector:
     :func:`paired_detection` of the success flags (prefix-free columns) and :func:`paired_error`
     of the corner RMSE of correct detections of the same ground-truth marker in the same view in
-    both (columns ``err_*``)."""
+    both (columns ``err_*``); with ``tost_margin``, also :func:`tost_paired` of the success flags
+    (columns ``tost_*``)."""
     import pandas as pd
 
     sweep = [c for c in outcomes.columns if c not in ("point", "detector", "frame", "success", "found", "visible")]
@@ -464,6 +546,8 @@ def paired_summary(outcomes, frames, group_cols, cond_col: str, a, b, n_boot: in
             e = e[e[c] == v]
         rec = dict(zip(keys, kv))
         rec.update(paired_detection(g["success_a"].to_numpy(), g["success_b"].to_numpy()))
+        if tost_margin is not None:
+            rec.update(tost_paired(g["success_a"].to_numpy(), g["success_b"].to_numpy(), tost_margin))
         pe = paired_error(e["corner_rmse_px_a"].to_numpy(), e["corner_rmse_px_b"].to_numpy(), n_boot=n_boot, seed=seed)
         rec.update({f"err_{k}": v for k, v in pe.items()})
         rows.append(rec)

@@ -233,7 +233,9 @@ def paired_rates(table, x_col: str, x_label: str, path: Path, label_a: str, labe
     rows per ``x_col`` x detector): detection rate under both conditions with Wilson intervals, and
     the median corner-RMSE difference (a - b) with its bootstrap interval."""
     plt = _plt()
-    fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(11.0, 4.2))
+    tost = "tost_ci_lo" in table.columns
+    fig, axes = plt.subplots(1, 3 if tost else 2, figsize=(16.0 if tost else 11.0, 4.4))
+    ax0, ax1 = axes[0], axes[-1]
     xs = table[x_col].to_numpy(float)
     span = float(np.ptp(xs)) if len(xs) and np.ptp(xs) > 0 else 1.0
     for k, (det, g) in enumerate(table.groupby("detector", sort=False)):
@@ -244,6 +246,13 @@ def paired_rates(table, x_col: str, x_label: str, path: Path, label_a: str, labe
             ax0.errorbar(x + dx, g[pre], yerr=[g[pre] - g[f"{pre}_lo"], g[f"{pre}_hi"] - g[pre]], fmt=mk,
                          color=c, mfc="none" if pre == "rate_b" else c, capsize=3, ms=5,
                          label=f"{METHOD_ROWS.get(det, det)}, {lab}")
+        if tost:
+            ax = axes[1]
+            ax.errorbar(x, g["diff"], yerr=[g["diff"] - g["diff_lo"], g["diff_hi"] - g["diff"]], fmt="o", color=c,
+                        capsize=3, ms=5, label=f"{METHOD_ROWS.get(det, det)}, 95 % Newcombe")
+            ax.errorbar(x + 0.012 * span, g["diff"], yerr=[g["diff"] - g["tost_ci_lo"], g["tost_ci_hi"] - g["diff"]],
+                        fmt="none", ecolor=c, elinewidth=3.5, alpha=0.45, capsize=0,
+                        label=f"{METHOD_ROWS.get(det, det)}, TOST interval")
         ok = g["err_n"] > 0
         ax1.errorbar(x[ok], g.loc[ok, "err_median_diff"],
                      yerr=[g.loc[ok, "err_median_diff"] - g.loc[ok, "err_diff_lo"],
@@ -253,12 +262,27 @@ def paired_rates(table, x_col: str, x_label: str, path: Path, label_a: str, labe
     ax0.set_ylabel("detection rate (95 % Wilson CI)")
     ax0.set_ylim(-0.03, 1.03)
     ax0.grid(alpha=0.3)
-    ax0.legend(fontsize=7, loc="lower left")
-    ax0.set_title("Detection, paired frames", fontsize=10)
+    below = dict(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.17), ncol=2, frameon=False)
+    ax0.legend(**below)
+    ax0.set_title("Detection rate, paired frames (95 % Wilson CI)", fontsize=9)
+    if tost:
+        ax = axes[1]
+        m = float(table["tost_margin"].iloc[0])
+        ax.axhspan(-m, m, color="tab:green", alpha=0.12, lw=0, label=f"equivalence margin +/-{m:g}")
+        ax.axhline(0, color="k", lw=0.8)
+        ax.set_xlabel(x_label)
+        ax.set_ylabel(f"detection rate, {label_a} minus {label_b}")
+        ax.grid(alpha=0.3)
+        lo = min(-m, float(np.nanmin(table[["diff_lo", "tost_ci_lo"]].to_numpy(float))))
+        hi = max(m, float(np.nanmax(table[["diff_hi", "tost_ci_hi"]].to_numpy(float))))
+        pad = 0.05 * (hi - lo)
+        ax.set_ylim(lo - pad, hi + pad)
+        ax.legend(**below)
+        ax.set_title("Difference of rates; equivalent only where the TOST bar\nlies inside the margin", fontsize=9)
     ax1.axhline(0, color="k", lw=0.8)
     ax1.set_xlabel(x_label)
     ax1.set_ylabel(f"corner RMSE, {label_a} minus {label_b} (px)")
     ax1.grid(alpha=0.3)
-    ax1.legend(fontsize=7)
-    ax1.set_title("Corner error: median paired difference (95 % bootstrap CI)", fontsize=10)
+    ax1.legend(**below)
+    ax1.set_title("Corner RMSE: median paired difference\n(95 % bootstrap CI)", fontsize=9)
     return _save(fig, path)

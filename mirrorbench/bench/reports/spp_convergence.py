@@ -8,8 +8,12 @@ outcomes differ only by the render noise):
   ``reference`` false / true;
 - a ``render.spp`` sweep: every spp against the experiment's ``analysis.reference_spp``.
 
-Detection: exact McNemar test on the discordant frames, the difference of rates with Newcombe's
-paired interval. Corner error: the corner RMSE of the same marker detected under both settings,
+Detection: exact McNemar test on the discordant frames (is there a difference?), the difference of
+rates with Newcombe's paired interval, and an equivalence test (TOST, two one-sided paired t-tests on
+the per-frame 0/1 outcomes, :func:`mirrorbench.bench.analysis.tost_paired`) against a stated margin
+:data:`EQUIV_MARGIN` in rate (is the difference shown to be smaller than that?), with the power the
+sample had for it at a true difference of 0 and the pairs 80 % power would need. A non-significant
+McNemar is not evidence of no effect: only the TOST can say "equivalent". Corner error: the corner RMSE of the same marker detected under both settings,
 Wilcoxon signed-rank test and a paired-bootstrap interval of the median difference. Writes
 ``spp_convergence.csv`` (one row per comparison), plots and, when the run measured it,
 the noise budget table (``noise_budget.parquet`` -> ``noise_budget.csv``).
@@ -27,8 +31,13 @@ from mirrorbench.bench.analysis import frame_outcomes, paired_summary, with_poin
 from mirrorbench.bench.markdown import (METHOD_ROWS, fmt, md_table, pvalue, rate_ci, rerun_line, setup_lines)
 from mirrorbench.errors import InputError
 
-#: Significance level of the paired tests.
+#: Significance level of the paired tests (each one-sided test of the TOST too).
 ALPHA = 0.05
+#: Equivalence margin of the detection rate (TOST): a difference of rates within +/- this is
+#: "equivalent". 0.05 in rate is one frame in 20 (a choice, stated; not from the paper).
+EQUIV_MARGIN = 0.05
+#: The power the README says a sample would need (pairs for 80 % power at a true difference of 0).
+POWER_TARGET = 0.8
 #: Bootstrap resamples of the median corner-error difference (fixed seed: byte-identical rebuilds).
 N_BOOT = 2000
 X = "rig.distance_m"
@@ -55,7 +64,50 @@ def _det_row(r, label):
     return [label, METHOD_ROWS.get(r["detector"], r["detector"]), r["n"],
             rate_ci(r["rate_a"], r["rate_a_lo"], r["rate_a_hi"]), rate_ci(r["rate_b"], r["rate_b_lo"], r["rate_b_hi"]),
             f"{r['diff']:+.3f} [{r['diff_lo']:+.3f}, {r['diff_hi']:+.3f}]", f"{r['n10']} / {r['n01']}",
-            pvalue(r["p_mcnemar"])]
+            pvalue(r["p_mcnemar"]), _tost_cell(r), _power_cell(r), _verdict(r)]
+
+
+def _tost_cell(r) -> str:
+    if r["tost_method"] == "paired t":
+        return f"{pvalue(r['tost_p'])}, [{r['tost_ci_lo']:+.3f}, {r['tost_ci_hi']:+.3f}]"
+    if r["tost_method"] == "exact bound":
+        return f"{pvalue(r['tost_p'])}, bound {r['tost_ci_hi']:.3f} (exact)"
+    return "–"
+
+
+def _power_cell(r) -> str:
+    if r["tost_method"] == "none":
+        return "–"
+    return f"{r['tost_power']:.2f} / {int(r['tost_n_for_power'])}"
+
+
+def _verdict(r) -> str:
+    """What the two tests say about the detection rates: equivalence only where the TOST shows it."""
+    eq, diff = bool(r["tost_equivalent"]), bool(r["p_mcnemar"] < ALPHA)
+    m = f"{r['tost_margin']:g}"
+    if eq:
+        return f"equivalent within {m}" + (" (yet different: McNemar)" if diff else "")
+    return "different" if diff else f"not shown equivalent within {m} (nor different)"
+
+
+def _tost_text(r, a) -> str:
+    """The TOST and its power, as a sentence fragment."""
+    m = f"{r['tost_margin']:g}"
+    if r["tost_method"] == "paired t":
+        pd_ = r["tost_discordant"] / r["n"]
+        return (f"TOST at +/-{m}: {pvalue(r['tost_p'])}, 90 % interval [{r['tost_ci_lo']:+.3f}, "
+                f"{r['tost_ci_hi']:+.3f}]; if the true difference were 0, {r['n']} pairs with this discordance "
+                f"({r['tost_discordant']}/{r['n']} = {pd_:.3f}) had power {r['tost_power']:.2f} to show "
+                f"equivalence, and {POWER_TARGET * 100:.0f} % power needs {int(r['tost_n_for_power'])} pairs")
+    if r["tost_method"] == "exact bound":
+        return (f"no discordant pair, so the paired t has no variance; the exact one-sided "
+                f"{(1 - ALPHA) * 100:.0f} % bound of the discordance rate (which bounds the difference) is "
+                f"{r['tost_ci_hi']:.3f} ({pvalue(r['tost_p'])}), "
+                + (f"below {m}" if r["tost_equivalent"] else
+                   f"above {m}: {r['n']} pairs cannot show equivalence even with none discordant; "
+                   f"{int(r['tost_n_for_power'])} would")
+                )
+    return "no TOST (fewer than 2 pairs)"
 
 
 def _err_row(r, label):
@@ -67,9 +119,22 @@ def _err_row(r, label):
 
 
 DET_HDR = ["point", "detector", "pairs", "rate, {a} [95 % CI]", "rate, {b} [95 % CI]", "difference [95 % CI]",
-           "only {a} / only {b}", "exact McNemar"]
+           "only {a} / only {b}", "exact McNemar", "TOST +/-" + f"{EQUIV_MARGIN:g}" + f": p, {(1 - 2 * ALPHA) * 100:.0f} % CI",
+           "power at 0 / pairs for " + f"{POWER_TARGET * 100:.0f} %", "detection: verdict"]
 ERR_HDR = ["point", "detector", "pairs (both correct)", "median corner RMSE, {a} (px)",
            "median corner RMSE, {b} (px)", "median difference [95 % CI] (px)", "Wilcoxon signed-rank"]
+
+
+_TOST_METHOD = (f"an equivalence test: TOST (two one-sided paired t-tests on the per-frame 0/1 outcomes, "
+                f"statsmodels `ttost_paired`) of H0 |difference| >= {EQUIV_MARGIN:g} in rate, each side at "
+                f"{ALPHA:g}, so equivalent when the {(1 - 2 * ALPHA) * 100:.0f} % t-interval of the difference lies "
+                f"inside +/-{EQUIV_MARGIN:g} (the margin is our choice: one frame in {1 / EQUIV_MARGIN:.0f}). Its "
+                "power is the chance the same number of pairs, with the observed fraction of discordant ones, "
+                "shows equivalence when the true difference is 0 (statsmodels `TTestPower`, 2 x one-sided "
+                f"power - 1), with the pairs {POWER_TARGET * 100:.0f} % power would need. A non-significant "
+                "McNemar alone says nothing about equality: the rates are called *equivalent* only where the "
+                "TOST shows it, else *not shown equivalent (nor different)*. With no discordant pair the t-test "
+                "has no variance; the TOST is then the exact one-sided bound of the discordance rate.")
 
 
 def _significant(r) -> bool:
@@ -103,8 +168,8 @@ def _reference_design(info, frames, pts, out):
     spp = info["spp"]
     margin = info["experiment"]["reference"]["margin_px"]
     a = f"{spp} spp"
-    per = paired_summary(oc, fr, ["region", X], "reference", False, True, n_boot=N_BOOT)
-    pooled = paired_summary(oc, fr, ["region"], "reference", False, True, n_boot=N_BOOT)
+    per = paired_summary(oc, fr, ["region", X], "reference", False, True, n_boot=N_BOOT, tost_margin=EQUIV_MARGIN)
+    pooled = paired_summary(oc, fr, ["region"], "reference", False, True, n_boot=N_BOOT, tost_margin=EQUIV_MARGIN)
     import pandas as pd
 
     tab = pd.concat([per.assign(pooled=False), pooled.assign(pooled=True)], ignore_index=True)
@@ -113,24 +178,26 @@ def _reference_design(info, frames, pts, out):
          f"{margin:g} px) are rendered at {ref_spp} spp and composited into the same default frame; both then go "
          "through the same sensor, link and detectors (`mirrorbench/bench/reference.py` says why the window "
          "suffices). A frame pair therefore differs only in the render noise on and around the marker. "
-         "Detection: exact McNemar test on the discordant pairs, difference of rates with Newcombe's paired 95 % "
-         "interval. Corner error: pairs where both frames detect the same marker correctly, Wilcoxon signed-rank "
+         "Detection: exact McNemar test on the discordant pairs (a difference?), difference of rates with "
+         "Newcombe's paired 95 % interval, and " + _TOST_METHOD + " Corner error: pairs where both frames detect "
+         "the same marker correctly, Wilcoxon signed-rank "
          f"test and a paired-bootstrap 95 % interval ({N_BOOT} resamples) of the median difference "
          f"({a} minus reference). Tests at the {ALPHA:g} level, uncorrected; the pooled rows are the headline.", ""]
     L += ["## Result", ""]
     for r in pooled.to_dict("records"):
         dists = _span(oc.loc[oc["region"] == r["region"], X])
-        sig = _significant(r)
+        err_sig = r["err_n"] > 0 and math.isfinite(r["err_p_wilcoxon"]) and r["err_p_wilcoxon"] < ALPHA
         L.append(f"- **{r['region']} view, {dists}, {METHOD_ROWS.get(r['detector'], r['detector'])}**: detection "
                  f"{rate_ci(r['rate_a'], r['rate_a_lo'], r['rate_a_hi'])} at {a} vs "
                  f"{rate_ci(r['rate_b'], r['rate_b_lo'], r['rate_b_hi'])} for the reference over {r['n']} pairs "
                  f"(difference {r['diff']:+.3f} [{r['diff_lo']:+.3f}, {r['diff_hi']:+.3f}], McNemar "
-                 f"{pvalue(r['p_mcnemar'])}); corner RMSE "
+                 f"{pvalue(r['p_mcnemar'])}; {_tost_text(r, a)}): the detection rates are **{_verdict(r)}**; "
+                 "corner RMSE "
                  + (f"median difference {r['err_median_diff']:+.3f} px [{r['err_diff_lo']:+.3f}, {r['err_diff_hi']:+.3f}] "
-                    f"over {r['err_n']} pairs (Wilcoxon {pvalue(r['err_p_wilcoxon'])})" if r["err_n"] else
-                    "not comparable (no pair detected in both)")
-                 + (f": **a significant difference at the {ALPHA:g} level**." if sig else
-                    f": no significant difference at the {ALPHA:g} level."))
+                    f"over {r['err_n']} pairs (Wilcoxon {pvalue(r['err_p_wilcoxon'])}: "
+                    + (f"**a significant difference at the {ALPHA:g} level**" if err_sig else
+                       f"not significant at the {ALPHA:g} level") + ")." if r["err_n"] else
+                    "not comparable (no pair detected in both)."))
     L += ["", "## Detection, paired", "",
           md_table([h.format(a=a, b="reference") for h in DET_HDR],
                    [_det_row(r, f"{r['region']} {r[X]:g} m") for r in per.to_dict("records")]
@@ -158,27 +225,30 @@ def _spp_sweep(info, frames, pts, out):
     for s in present:
         if s == ref:
             continue
-        t = paired_summary(oc, fr, others, "render.spp", s, ref, n_boot=N_BOOT)
+        t = paired_summary(oc, fr, others, "render.spp", s, ref, n_boot=N_BOOT, tost_margin=EQUIV_MARGIN)
         rows.append(t.assign(spp=s))
     import pandas as pd
 
     tab = pd.concat(rows, ignore_index=True) if rows else pd.DataFrame()
     L = [f"Each spp is compared with the {ref}-spp render of the same poses and seeds (paired): exact McNemar test "
          "of detection, Wilcoxon signed-rank test of the corner RMSE of markers detected correctly in both, each "
-         f"with its 95 % interval; tests at the {ALPHA:g} level, uncorrected. Not significant is not the same as "
-         "equal: read the intervals.", ""] + note
+         f"with its 95 % interval; tests at the {ALPHA:g} level, uncorrected. Detection also gets "
+         + _TOST_METHOD, ""] + note
     L += ["## Result", ""]
     if tab.empty:
         L += ["**No comparison: only one spp was rendered.**", ""]
     else:
         sig = tab.apply(_significant, axis=1)
-        ok = {s: not sig[tab["spp"] == s].any() for s in sorted(set(tab["spp"]))}
+        eq = tab["tost_equivalent"].astype(bool)
+        ok = {s: bool(eq[tab["spp"] == s].all()) for s in sorted(set(tab["spp"]))}
         conv = next((s for i, s in enumerate(sorted(ok)) if all(ok[t] for t in sorted(ok)[i:])), None)
-        L += [(f"**The lowest spp from which no paired test differs from the {ref}-spp render at the {ALPHA:g} level "
-               f"is {conv}**" if conv is not None else
-               f"**Every spp below {ref} differs significantly from it somewhere**")
+        L += [(f"**The lowest spp from which every detection comparison is equivalent to the {ref}-spp render within "
+               f"{EQUIV_MARGIN:g} (TOST) is {conv}**" if conv is not None else
+               f"**No spp below {ref} is shown equivalent to it within {EQUIV_MARGIN:g} in every detection "
+               "comparison**")
               + f" ({len(tab)} comparisons of {len(set(tab['detector']))} detectors at "
-              f"{len(set(tab[X])) if X in tab else 1} distances; {int(sig.sum())} significant).", ""]
+              f"{len(set(tab[X])) if X in tab else 1} distances; {int(eq.sum())} shown equivalent, {int(sig.sum())} "
+              f"significantly different in detection or corner error at the {ALPHA:g} level).", ""]
         lab = lambda r: f"{int(r['spp'])} spp, {r['region']} {r[X]:g} m"  # noqa: E731
         L += ["## Detection, paired", "",
               md_table([h.format(a="spp", b="reference") for h in DET_HDR],
