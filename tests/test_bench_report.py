@@ -193,6 +193,42 @@ def test_range_limit_recovers_the_50_percent_distance_with_an_interval():
     assert r8["d_limit_m"] < r["d_limit_m"] - 0.2
 
 
+def test_range_limit_at_0_9_recovers_a_known_logistic_crossing():
+    """p(d) = 1 / (1 + exp(s (d - d50))) crosses 0.9 at d50 - ln 9 / s: 9.1 - ln 9 / 3 = 8.368 m."""
+    rng = np.random.default_rng(12)
+    d = np.arange(6.0, 11.01, 0.25)
+    n = np.full(len(d), 96)
+    d50, s = 9.1, 3.0
+    k = rng.binomial(n, 1 / (1 + np.exp(s * (d - d50))))
+    true90 = d50 - math.log(9) / s
+    r90 = analysis.range_limit(d, k, n, level=0.9, n_boot=400, seed=0)
+    r50 = analysis.range_limit(d, k, n, level=0.5, n_boot=400, seed=0)
+    assert r90["method"] == "logistic" and abs(r90["d_limit_m"] - true90) < 0.1
+    assert r90["ci_lo_m"] < true90 < r90["ci_hi_m"] and r90["ci_hi_m"] - r90["ci_lo_m"] < 0.4
+    # one fit: the 0.9 crossing is the 0.5 crossing moved by ln 9 / slope
+    assert r90["d_limit_m"] == pytest.approx(r50["d_limit_m"] - math.log(9) / r50["slope_per_m"], abs=1e-9)
+    assert r90["slope_per_m"] == r50["slope_per_m"] and r90["gof_p"] == r50["gof_p"]
+
+
+def test_committed_range_csv_gives_both_levels_from_one_fit():
+    """reports/range/range.csv: the 0.9 columns (``_p90``) next to the old 0.5 ones, both crossings of
+    the same logistic (to the CSV's 4 significant digits), the 0.9 limit nearer, inside its interval."""
+    from pathlib import Path
+
+    t = pd.read_csv(Path(__file__).resolve().parents[1] / "reports" / "range" / "range.csv")
+    for c in ("max_distance_m", "max_distance_ci_lo_m", "max_distance_ci_hi_m", "method", "max_distance_p90_m",
+              "max_distance_p90_ci_lo_m", "max_distance_p90_ci_hi_m", "method_p90", "found_max_distance_p90_m"):
+        assert c in t.columns, c
+    assert (t["success_threshold"] == 0.5).all()
+    lg = t[(t["method"] == "logistic") & (t["method_p90"] == "logistic")]
+    assert len(lg) == len(t)
+    np.testing.assert_allclose(lg["max_distance_p90_m"], lg["max_distance_m"] - np.log(9) / lg["slope_per_m"],
+                               rtol=2e-3)
+    assert (lg["max_distance_p90_ci_lo_m"] < lg["max_distance_p90_m"]).all()
+    assert (lg["max_distance_p90_m"] < lg["max_distance_p90_ci_hi_m"]).all()
+    assert (lg["max_distance_p90_ci_hi_m"] <= lg["max_distance_ci_hi_m"]).all()
+
+
 def test_range_limit_separated_never_failing_and_never_recognised():
     d = [7.0, 7.25, 7.5, 7.75]
     n = [16, 16, 16, 16]

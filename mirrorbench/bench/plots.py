@@ -189,40 +189,59 @@ def realism_gain(gain, path: Path):
     plt.close(fig)
 
 
-def range_rate(points, fits, x_col: str, x_label: str, path: Path, level: float, title: str = ""):
-    """Detection rate vs distance per detector (95 % Wilson band), the fitted logistic curve
-    (dashed) and the limit with its 95 % interval (a bar at ``level``); ``fits``: rows of
-    ``range.csv`` for these points (``detector``, ``max_distance_m``, ``slope_per_m``, CI)."""
+def range_rate(points, fits, x_col: str, x_label: str, path: Path, levels, paper_m: dict | None = None,
+               title: str = ""):
+    """Detection rate vs distance per detector, every point with its 95 % Wilson interval (the
+    detectors side by side), the fitted logistic curve (dashed) and the limit at each level with its
+    95 % interval (a bar at that level); ``levels``: [(level, column tag)] as in ``range.csv``
+    (tag "" for the columns without a level tag); ``fits``: rows of ``range.csv`` for these points.
+    ``paper_m``: {label: (value_m, plus_minus_m)}: the paper's distances, drawn as a line with a
+    +/- band each. The legend sits outside the axes, to the right."""
     plt = _plt()
-    fig, ax = plt.subplots(figsize=(7.5, 4.2))
+    fig, ax = plt.subplots(figsize=(10.5, 4.6))
     fit_by = {r["detector"]: r for r in fits.to_dict("records")}
-    for k, (det, g) in enumerate(points.groupby("detector", sort=False)):
-        g = g.sort_values(x_col)
-        x = g[x_col].to_numpy(float)
+    dets = list(dict.fromkeys(points["detector"]))
+    steps = np.diff(np.sort(np.unique(points[x_col].to_numpy(float))))
+    dodge = 0.3 * float(steps.min()) if len(steps) else 0.0
+    paper_colours = ("tab:red", "tab:green", "tab:brown")
+    for j, (label, (v, u)) in enumerate((paper_m or {}).items()):
+        pc = paper_colours[j % len(paper_colours)]
+        ax.axvspan(v - u, v + u, color=pc, alpha=0.10, lw=0, zorder=0)
+        ax.axvline(v, color=pc, lw=1.4, ls="-.", zorder=1, label=f"paper, {label}: {v:g} +/- {u:g} m (band)")
+    markers = ("D", "s", "^", "v")
+    for k, det in enumerate(dets):
+        g = points[points["detector"] == det].sort_values(x_col)
+        x = g[x_col].to_numpy(float) + (k - (len(dets) - 1) / 2) * dodge
         c = COLOURS.get(det)
-        ax.plot(x, g["detection_rate"], "o", ms=4, color=c, label=METHOD_ROWS.get(det, det))
-        ax.fill_between(x, g["rate_ci_lo"], g["rate_ci_hi"], color=c, alpha=0.15, linewidth=0)
+        y = g["detection_rate"].to_numpy(float)
+        ax.errorbar(x, y, yerr=[y - g["rate_ci_lo"].to_numpy(float), g["rate_ci_hi"].to_numpy(float) - y], fmt="o",
+                    ms=3.5, color=c, ecolor=c, elinewidth=0.9, capsize=2, alpha=0.9,
+                    label=f"{METHOD_ROWS.get(det, det)} (95 % Wilson CI)")
         r = fit_by.get(det)
         if r is None:
             continue
         if r["method"] == "logistic":
-            xs = np.linspace(x.min(), x.max(), 300)
-            d50 = r["max_distance_m"] - math.log(1 / level - 1) / r["slope_per_m"]
+            xs = np.linspace(g[x_col].min(), g[x_col].max(), 300)
+            d50 = r["max_distance_m"] - math.log(1 / levels[0][0] - 1) / r["slope_per_m"]
             ax.plot(xs, 1 / (1 + np.exp(r["slope_per_m"] * (xs - d50))), "--", color=c, lw=1.2,
                     label=f"{METHOD_ROWS.get(det, det)}: logistic fit")
-        if r["method"] in ("logistic", "separated"):
-            y = level + (k - 0.5) * 0.04
-            ax.errorbar([r["max_distance_m"]], [y], xerr=[[r["max_distance_m"] - r["max_distance_ci_lo_m"]],
-                                                          [r["max_distance_ci_hi_m"] - r["max_distance_m"]]],
-                        fmt="D", color=c, capsize=4, ms=5,
-                        label=f"limit {r['max_distance_m']:.2f} m [{r['max_distance_ci_lo_m']:.2f}, "
-                              f"{r['max_distance_ci_hi_m']:.2f}]")
-    ax.axhline(level, color="k", lw=0.6, ls=":")
+        for i, (level, tag) in enumerate(levels):
+            col = (lambda b: b) if not tag else (lambda b, t=tag: b.replace("max_distance", f"max_distance_{t}", 1))
+            meth = r["method"] if not tag else r[f"method_{tag}"]
+            if meth not in ("logistic", "separated"):
+                continue
+            dm, lo, hi = r[col("max_distance_m")], r[col("max_distance_ci_lo_m")], r[col("max_distance_ci_hi_m")]
+            yb = level + (k - (len(dets) - 1) / 2) * 0.035
+            ax.errorbar([dm], [yb], xerr=[[dm - lo], [hi - dm]], fmt=markers[i % len(markers)], color=c, mec="k",
+                        mew=0.6, capsize=4, ms=6, zorder=5,
+                        label=f"{METHOD_ROWS.get(det, det)}, rate {level:g}: {dm:.2f} m [{lo:.2f}, {hi:.2f}]")
+    for level, _ in levels:
+        ax.axhline(level, color="k", lw=0.6, ls=":")
     ax.set_xlabel(x_label)
     ax.set_ylabel("detection rate (strict corners)")
-    ax.set_ylim(-0.03, 1.03)
+    ax.set_ylim(-0.03, 1.05)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=7, loc="lower left")
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
     if title:
         ax.set_title(title, fontsize=9)
     return _save(fig, path)
