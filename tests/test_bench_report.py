@@ -149,6 +149,28 @@ def test_paired_error_sees_a_shift_and_not_noise():
     assert analysis.paired_error([], [])["n"] == 0
 
 
+# ----------------------------------------------------------------------------- effective rate interval
+def test_effective_rate_ci_is_the_points_rate_with_a_bootstrap_interval():
+    """On the committed Table 1 frames: the estimate is points.csv's effective_rate_fps (successes /
+    processing time), inside its interval; a point whose frames all succeed in equal time has a
+    zero-width interval; blind points have none."""
+    from pathlib import Path
+
+    d = Path(__file__).resolve().parents[1] / "reports" / "table1"
+    frames = pd.read_parquet(d / "frames.parquet")
+    pts = pd.read_csv(d / "points.csv")
+    e = analysis.effective_rate_ci(frames, n_boot=300).merge(pts, on=["point", "detector"], suffixes=("", "_pts"))
+    vis = e[~e["blind"]]
+    np.testing.assert_allclose(vis["effective_rate_fps"], vis["effective_rate_fps_pts"], rtol=1e-5)
+    assert (vis["effective_rate_fps_ci_lo"] <= vis["effective_rate_fps"]).all()
+    assert (vis["effective_rate_fps"] <= vis["effective_rate_fps_ci_hi"]).all()
+    assert e.loc[e["blind"], "effective_rate_fps_ci_lo"].isna().all()
+    const = pd.DataFrame({"point": 0, "detector": "x", "frame": range(10), "detected": True, "in_view": True,
+                          "proc_time_s": 0.01})
+    r = analysis.effective_rate_ci(const, n_boot=100).iloc[0]
+    assert r["effective_rate_fps"] == pytest.approx(100) == r["effective_rate_fps_ci_lo"] == r["effective_rate_fps_ci_hi"]
+
+
 # ----------------------------------------------------------------------------- range limit
 def test_logistic_fit_matches_a_general_optimiser():
     """Newton on logit p = a + b (d - mean) against scipy's Nelder-Mead on the binomial NLL."""

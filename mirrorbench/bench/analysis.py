@@ -371,6 +371,40 @@ def paired_error(x, y, n_boot: int = 2000, seed: int = 0, conf: float = 0.95) ->
     return out
 
 
+def effective_rate_ci(frames, point_cols=("point",), n_boot: int = 2000, seed: int = 0, conf: float = 0.95):
+    """Percentile-bootstrap interval of the effective recognition rate (successes per second of
+    processing, :func:`mirrorbench.bench.scoring.aggregate_points`' ``effective_rate_fps`` = successful
+    frames / total processing time) per point x detector: the frames are resampled with replacement,
+    each with its success and its processing time (``n_boot`` resamples, fixed ``seed``), so the
+    interval carries both the binomial and the timing variation. Returns point cols, ``detector``,
+    ``effective_rate_fps``, ``effective_rate_fps_ci_lo``, ``effective_rate_fps_ci_hi`` (NaN where no
+    frame shows the marker, as in ``aggregate_points``)."""
+    import pandas as pd
+
+    point_cols = list(point_cols)
+    per = frames.groupby(point_cols + ["detector", "frame"], sort=False).agg(
+        success=("detected", "any"), visible=("in_view", "any"), t=("proc_time_s", "first")).reset_index()
+    rng = np.random.default_rng(seed)
+    q = (1 - conf) / 2
+    rows = []
+    for kv, g in per.groupby(point_cols + ["detector"], sort=False):
+        kv = kv if isinstance(kv, tuple) else (kv,)
+        k = g["success"].to_numpy(float)
+        t = g["t"].to_numpy(float)
+        rec = dict(zip(point_cols + ["detector"], kv))
+        if not g["visible"].any() or t.sum() <= 0:
+            rec.update(effective_rate_fps=math.nan, effective_rate_fps_ci_lo=math.nan, effective_rate_fps_ci_hi=math.nan)
+        else:
+            idx = rng.integers(0, len(k), size=(n_boot, len(k)))
+            with np.errstate(divide="ignore", invalid="ignore"):
+                b = k[idx].sum(1) / t[idx].sum(1)
+            b = b[np.isfinite(b)]
+            rec.update(effective_rate_fps=float(k.sum() / t.sum()), effective_rate_fps_ci_lo=float(np.quantile(b, q)),
+                       effective_rate_fps_ci_hi=float(np.quantile(b, 1 - q)))
+        rows.append(rec)
+    return pd.DataFrame(rows)
+
+
 # ----------------------------------------------------------------------------- range limit
 def logistic_fit(d, k, n, ridge: float = 1e-6, iters: int = 100):
     """Maximum-likelihood fit of p(d) = 1 / (1 + exp(s (d - d50))) to ``k`` successes of ``n``

@@ -50,20 +50,34 @@ def _shade_blind(ax, x, blind):
 
 def rate_vs(points, x_col: str, x_label: str, path: Path, y: str = "detection_rate",
             y_label: str = "detection rate", x_scale: float = 1.0, reference: dict | None = None,
-            title: str = "", ci: bool = True, ylim=None, xlog: bool = False, legend_loc: str = "best"):
-    """Line plot of ``points[y]`` vs ``points[x_col]`` per detector (95 % Wilson CI band for rates),
-    blind points shaded; ``reference``: {label: (x, y)} drawn dashed (e.g. the paper's numbers)."""
+            title: str = "", ci: bool = True, ylim=None, xlog: bool = False):
+    """``points[y]`` vs ``points[x_col]`` per detector, each point with its 95 % interval (the Wilson
+    interval ``rate_ci_lo``/``rate_ci_hi`` for the detection rate, else ``{y}_ci_lo``/``{y}_ci_hi``
+    where present), the detectors side by side; blind points shaded; ``reference``: {label: (x, y)}
+    drawn dashed (e.g. the paper's numbers, which carry no interval). The legend sits outside the
+    axes, to the right, so it never covers a point."""
     plt = _plt()
-    fig, ax = plt.subplots(figsize=(7.5, 4.2))
+    fig, ax = plt.subplots(figsize=(10.0, 4.4))
     blind = points.groupby(x_col)["blind"].all()
     _shade_blind(ax, blind.index.to_numpy() * x_scale, blind.to_numpy())
-    for det, g in points.groupby("detector", sort=False):
-        g = g.sort_values(x_col)
-        x = g[x_col].to_numpy() * x_scale
-        ax.plot(x, g[y], "o-", color=COLOURS.get(det), label=METHOD_ROWS.get(det, det))
-        if ci and y == "detection_rate":
-            ax.fill_between(x, g["rate_ci_lo"], g["rate_ci_hi"], color=COLOURS.get(det), alpha=0.15,
-                            linewidth=0)
+    lo_c, hi_c = ("rate_ci_lo", "rate_ci_hi") if y == "detection_rate" else (f"{y}_ci_lo", f"{y}_ci_hi")
+    has_ci = ci and {lo_c, hi_c} <= set(points.columns)
+    dets = list(dict.fromkeys(points["detector"]))
+    ux = np.unique(points[x_col].to_numpy(float) * x_scale)
+    step = float(np.min(np.diff(ux))) if len(ux) > 1 else 1.0
+    for k, det in enumerate(dets):
+        g = points[points["detector"] == det].sort_values(x_col)
+        off = (k - (len(dets) - 1) / 2) * 0.15
+        x = g[x_col].to_numpy(float) * x_scale
+        x = x * 2 ** off if xlog else x + off * step
+        v = g[y].to_numpy(float)
+        c = COLOURS.get(det)
+        ax.plot(x, v, "-", color=c, lw=1.2, alpha=0.8)
+        if has_ci:
+            ax.errorbar(x, v, yerr=[v - g[lo_c].to_numpy(float), g[hi_c].to_numpy(float) - v], fmt="o", ms=5,
+                        color=c, capsize=3, elinewidth=1.0, label=f"{METHOD_ROWS.get(det, det)} (95 % CI)")
+        else:
+            ax.plot(x, v, "o", ms=5, color=c, label=METHOD_ROWS.get(det, det))
     for k, (label, (rx, ry)) in enumerate((reference or {}).items()):
         ax.plot(np.asarray(rx), np.asarray(ry), "s--", ms=4, color=["tab:blue", "tab:orange", "k"][k % 3],
                 alpha=0.6, label=label)
@@ -74,7 +88,7 @@ def rate_vs(points, x_col: str, x_label: str, path: Path, y: str = "detection_ra
     if ylim:
         ax.set_ylim(*ylim)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8, loc=legend_loc)
+    ax.legend(fontsize=7.5, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
     if title:
         ax.set_title(title, fontsize=10)
     return _save(fig, path)
@@ -137,14 +151,15 @@ def detection_plots(pts, info, out, x_col, x_label, x_scale, reference_eff=None,
     """``detection_rate.png`` and ``effective_rate.png`` in ``out`` (optionally with reference
     series, e.g. the paper's); returns the paths."""
     files = []
-    loc = "lower left" if reference_eff or reference_rate else "best"
     files.append(rate_vs(pts, x_col, x_label, out / "detection_rate.png", x_scale=x_scale,
-                         reference=reference_rate, ylim=(-0.03, 1.03), legend_loc=loc,
+                         reference=reference_rate, ylim=(-0.03, 1.03),
                          title="Detection rate (frames with a correct detection / visible frames), 95 % Wilson CI"))
+    boot = "effective_rate_fps_ci_lo" in pts.columns
     files.append(rate_vs(pts, x_col, x_label, out / "effective_rate.png", y="effective_rate_fps",
                          y_label="effective recognition rate (successful detections / s)",
-                         x_scale=x_scale, reference=reference_eff, ci=False, legend_loc=loc,
-                         title="Effective recognition rate (this machine)"))
+                         x_scale=x_scale, reference=reference_eff, ci=boot,
+                         title="Effective recognition rate (this machine)"
+                               + (", 95 % bootstrap CI over the frames" if boot else "")))
     return files
 
 

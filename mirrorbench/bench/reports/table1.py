@@ -20,6 +20,8 @@ from mirrorbench.errors import InputError
 
 #: Table 1 rows in order (a run holds any subset): the fused detector, OpenCV alone, the authors' loop.
 TABLE1_DETECTORS = ("opencv+cra", "opencv", "opencv+cra_authors")
+#: Bootstrap resamples of the effective recognition rate's interval (fixed seed: byte-identical rebuilds).
+EFF_BOOT = 2000
 
 
 def write(info, frames, poses, dets, pts, out):
@@ -80,10 +82,20 @@ def write(info, frames, poses, dets, pts, out):
     nom = table1_geometry_search(scene, paper_d, [nominal["pitch_deg"]], [nominal["tilt_deg"]],
                                  [nominal["height_m"]]).iloc[0]
 
-    # Plots with the paper as a reference series.
-    ref_eff = {f"paper: {k}": (PAPER_DISTANCES_CM, v) for k, v in PAPER_TABLE1.items()}
+    # The effective rate's interval: a bootstrap over each point's frames (success and processing time).
+    from mirrorbench.bench.analysis import effective_rate_ci
+
+    eci = effective_rate_ci(frames, ("point",), n_boot=EFF_BOOT, seed=0)
+    pts = pts.merge(eci.drop(columns=["effective_rate_fps"]), on=["point", "detector"], how="left")
+    (pts[["distance_cm", "detector", "effective_rate_fps", "effective_rate_fps_ci_lo", "effective_rate_fps_ci_hi"]]
+     .sort_values(["detector", "distance_cm"], kind="stable")
+     .to_csv(out / "table1_effective_ci.csv", index=False, float_format="%.2f"))
+
+    # Plots with the paper as a reference series (its Table 1 gives no interval and no n).
+    ref_eff = {f"paper: {k} (fps; no interval given)": (PAPER_DISTANCES_CM, v) for k, v in PAPER_TABLE1.items()}
     top = max(max(v) for v in PAPER_TABLE1.values())
-    ref_rate = {f"paper: {k} fps / {top:g} (its best; shape only)": (PAPER_DISTANCES_CM, [x / top for x in v])
+    ref_rate = {f"paper: {k} fps / {top:g}\n(its best; shape only, no interval given)": (PAPER_DISTANCES_CM,
+                                                                                          [x / top for x in v])
                 for k, v in PAPER_TABLE1.items()}
     plots.detection_plots(pts, info, out, "distance_cm", "horizontal distance camera -> marker centre (cm)", 1.0,
                 reference_eff=ref_eff, reference_rate=ref_rate)
@@ -158,7 +170,14 @@ def _readme(info, pts, eff, rate, views, grid, nominal, nom, cov, dist_cm, frame
         rows.append([f"paper, {k} (fps)"] + [fmt(pv.get(d, math.nan), 1) for d in dist_cm])
     L += [md_table(hdr, rows), ""]
     L += ["![detection rate](detection_rate.png)", "", "![effective rate](effective_rate.png)", ""]
-    L += ["Files: `table1.csv` (effective recognition rate, frames/s), `table1_detection_rate.csv` (rates in "
+    L += ["Every point of ours carries its 95 % interval: the Wilson interval of the detection rate, and for the "
+          f"effective rate a percentile bootstrap over the point's frames ({EFF_BOOT} resamples of (success, "
+          "processing time) pairs, `table1_effective_ci.csv`). The paper's Table 1 values are drawn at its "
+          f"{n_paper} distances, blind ones included, as it gives them: in fps, and on the detection-rate plot "
+          "divided by its best fps (a shape, not a rate: the paper counts recognitions per second of processing); "
+          "it gives no interval or sample size for them.", ""]
+    L += ["Files: `table1.csv` (effective recognition rate, frames/s), `table1_effective_ci.csv` (the same with its "
+          "bootstrap interval), `table1_detection_rate.csv` (rates in "
           "[0, 1]), `table1_views.csv` (which view saw the marker, blind flags), `points.csv` (every statistic "
           "with its CI), `frames.parquet` / `detections.parquet` / `poses.parquet` (per frame), "
           "`geometry_search.csv`.", ""]
