@@ -5,7 +5,8 @@
 # (default: all, cheapest first; --parallel: four streams side by side). Writes a timing log to
 # reports/regenerate.log.
 # --parallel: the four long runs side by side from the start, each followed by shorter ones
-# (table1, spp_convergence, realism and landing are each most of an hour on 2 cores: the critical path).
+# (table1, spp_convergence and landing are each most of an hour on 2 cores; realism at 14 frames per point,
+# its power-based sample size in experiments/realism.toml, is about 3.5x its 4-frame run: the critical path).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 if [ "${1:-}" = "--parallel" ]; then

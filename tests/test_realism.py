@@ -63,6 +63,25 @@ def test_realism_experiment_variants_validate_and_apply():
         experiment_from_dict(d)
 
 
+def test_realism_frames_give_80_percent_power_for_a_015_difference():
+    """experiments/realism.toml's frames: the fewest per point whose frames per variant (x the 5
+    distances) reach 80 % power against 0.95 -> 0.80 (two proportions, statsmodels), and the report's
+    sample-size sentence uses the same functions."""
+    from statsmodels.stats.power import NormalIndPower
+    from statsmodels.stats.proportion import proportion_effectsize
+
+    from mirrorbench.bench.reports.realism import detectable_power, frames_for_power
+
+    exp = load_experiment(ROOT / "experiments" / "realism.toml")
+    n_dist = len(exp.sweep_values()["rig.distance_m"])
+    n = NormalIndPower().solve_power(proportion_effectsize(0.95, 0.80), power=0.8, alpha=0.05)
+    assert 69 < n < 70 and frames_for_power(0.95) == 70
+    assert exp.frames * n_dist >= 70 > (exp.frames - 1) * n_dist
+    assert detectable_power(0.95, exp.frames * n_dist) >= 0.8 > detectable_power(0.95, (exp.frames - 1) * n_dist)
+    assert detectable_power(0.95, 20) == pytest.approx(0.33, abs=0.01)
+    assert detectable_power(0.1, 20) is None
+
+
 def test_table1_default_is_realistic_and_clean_flag_documented():
     exp = load_experiment(ROOT / "experiments" / "table1.toml")
     assert effects_enabled(exp.base_scene()) == ["sensor", "video"]  # a tripod: no vibration blur

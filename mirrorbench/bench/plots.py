@@ -168,37 +168,72 @@ VARIANT_COLOURS = ("k", "tab:purple", "tab:red", "tab:orange", "tab:brown", "tab
 
 
 def realism_rates(long, path: Path, variants, detectors):
-    """Detection rate vs distance, one panel per detector, one line per variant."""
-
+    """Detection rate vs distance, one small panel per variant (every panel on the same axes), each
+    detector with its 95 % Wilson interval on every point (side by side), the ``clean`` baseline's
+    rates drawn thin and grey in every other panel for reference; the legend in a panel of its own."""
     plt = _plt()
-    fig, axes = plt.subplots(1, len(detectors), figsize=(6.0 * len(detectors), 5.0), sharey=True, squeeze=False)
-    for ax, det in zip(axes[0], detectors):
-        for k, v in enumerate(variants):
+    n = len(variants)
+    cols = 4
+    rows = (n + 1 + cols - 1) // cols          # one extra slot for the legend
+    fig, axes = plt.subplots(rows, cols, figsize=(3.3 * cols, 2.6 * rows), sharex=True, sharey=True, squeeze=False)
+    flat = axes.ravel()
+    dists = np.sort(long["distance_cm"].unique())
+    step = float(np.min(np.diff(dists))) if len(dists) > 1 else 1.0
+    handles = {}
+    for ax, v in zip(flat, variants):
+        if v != "clean":
+            for det in detectors[:1]:
+                c = long[(long["variant"] == "clean") & (long["detector"] == det)].sort_values("distance_cm")
+                (h,) = ax.plot(c["distance_cm"], c["detection_rate"], "-", color="0.6", lw=1.0, zorder=1)
+                handles.setdefault(f"clean, {METHOD_ROWS.get(det, det)} (reference, no CI)", h)
+        for k, det in enumerate(detectors):
             g = long[(long["variant"] == v) & (long["detector"] == det)].sort_values("distance_cm")
-            style = "o-" if v in ("clean", "all") else ".--"
-            ax.plot(g["distance_cm"], g["detection_rate"], style, color=VARIANT_COLOURS[k % len(VARIANT_COLOURS)],
-                    lw=2.2 if v in ("clean", "all") else 1.2, label=v)
-        ax.set_title(METHOD_ROWS.get(det, det))
-        ax.set_xlabel("horizontal distance (cm)")
-        ax.set_ylim(-0.03, 1.03)
+            x = g["distance_cm"].to_numpy(float) + (k - (len(detectors) - 1) / 2) * 0.12 * step
+            y = g["detection_rate"].to_numpy(float)
+            col = COLOURS.get(det)
+            h = ax.errorbar(x, y, yerr=[y - g["rate_ci_lo"].to_numpy(float), g["rate_ci_hi"].to_numpy(float) - y],
+                            fmt="o-", ms=3.5, lw=1.0, color=col, capsize=2, elinewidth=0.9, zorder=3)
+            handles.setdefault(f"{METHOD_ROWS.get(det, det)} (95 % Wilson CI)", h)
+        ax.set_title(v, fontsize=9)
+        ax.set_ylim(-0.05, 1.08)
         ax.grid(alpha=0.3)
-    axes[0][0].set_ylabel("detection rate (strict corners)")
-    handles, labels = axes[0][0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="lower center", fontsize=8, ncol=min(6, len(labels)), frameon=False)
-    fig.tight_layout(rect=(0, 0.1, 1, 1))
+    for ax in flat[n:]:
+        ax.axis("off")
+    for ax in axes[:, 0]:
+        ax.set_ylabel("detection rate")
+    for ax in axes[-1]:
+        ax.set_xlabel("distance (cm)")
+        ax.xaxis.set_tick_params(labelbottom=True)
+    for r in range(rows - 1):                   # panels above an empty slot need their own x labels
+        for cc in range(cols):
+            if r * cols + cc < n and (r + 1) * cols + cc >= n:
+                axes[r, cc].set_xlabel("distance (cm)")
+                axes[r, cc].xaxis.set_tick_params(labelbottom=True)
+    flat[n].legend(list(handles.values()), list(handles.keys()), loc="center", fontsize=8, frameon=False)
+    n_cell = int(long["n_visible"].max()) if len(long) else 0
+    fig.suptitle(f"Detection rate (strict corners) by variant, {n_cell} frames per point", fontsize=10)
+    fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
 
-def realism_gain(gain, path: Path):
-    """CRA's gain in mean detection rate per variant (bar chart)."""
+def realism_gain(paired, path: Path, variants):
+    """CRA's gain per variant: OpenCV + CRA minus OpenCV on the same frames
+    (:func:`mirrorbench.bench.analysis.paired_detectors` rows), with the 95 % Newcombe interval."""
     plt = _plt()
-    fig, ax = plt.subplots(figsize=(7.5, 3.6))
-    ax.bar(gain["variant"], gain["cra_gain"], color="tab:blue")
+    t = paired.set_index("variant").reindex([v for v in variants if v in set(paired["variant"])])
+    fig, ax = plt.subplots(figsize=(8.0, 3.8))
+    x = np.arange(len(t))
+    d = t["diff"].to_numpy(float)
+    ax.bar(x, d, color="tab:blue", alpha=0.7, width=0.6)
+    ax.errorbar(x, d, yerr=[d - t["diff_lo"].to_numpy(float), t["diff_hi"].to_numpy(float) - d], fmt="none",
+                ecolor="k", capsize=4, elinewidth=1.0)
     ax.axhline(0, color="k", lw=0.8)
-    ax.set_ylabel("CRA gain in mean detection rate")
-    ax.set_title("OpenCV + CRA minus OpenCV, mean over the visible distances")
-    ax.tick_params(axis="x", rotation=30)
+    ax.set_xticks(x, list(t.index), rotation=30, ha="right")
+    ax.set_ylabel("CRA gain in detection rate")
+    ax.set_title(f"OpenCV + CRA minus OpenCV on the same frames ({int(t['n'].max())} per variant), "
+                 "95 % Newcombe CI", fontsize=9)
+    ax.grid(alpha=0.3, axis="y")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

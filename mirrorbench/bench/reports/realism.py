@@ -52,7 +52,8 @@ def write(info, frames, poses, dets, pts, out: Path) -> str:
     gain.to_csv(out / "cra_gain.csv", index=False, float_format="%.4g")
     plots.realism_rates(long, out / "realism_detection_rate.png", variants, detectors)
     if len(gain):
-        plots.realism_gain(gain, out / "realism_cra_gain.png")
+        cg = paired_detectors(_outcomes(info, frames), ["variant"], "opencv+cra", "opencv")
+        plots.realism_gain(cg, out / "realism_cra_gain.png", variants)
     crops = contact_sheet(info, variants, out)
     info = {**info, "_crops": crops}
     return _readme(info, pts, long, wide, fp, gain, variants, detectors, PAPER_DISTANCES_CM, PAPER_TABLE1, frames,
@@ -213,7 +214,7 @@ def _readme(info, pts, long, wide, fp, gain, variants, detectors, paper_d, paper
     sc = info["scene"]
     labels = METHOD_ROWS
     dists = sorted(long["distance_cm"].unique())
-    lines = ["# Realism ablation: which effect moves the Table 1 curve", "",
+    lines = ["# Realism ablation: what each effect does to the Table 1 curve", "",
              f"The Table 1 rig (camera {sc['rig']['height_m'] * 100:g} cm up, {sc['marker']['side_m'] * 100:g} cm "
              "nested marker flat on the floor) rendered with a `clean` baseline and each realism effect switched "
              "on alone" + (", then together (`all`)" if "all" in variants else "") + ". Every variant has the same "
@@ -364,11 +365,8 @@ def _comparison(long, wide, fp, gain, variants, paper_d, paper_fps, info, oc, fr
             t = t[t["detector"] == det]
             if len(t):
                 moves.append((float(t["diff"].iloc[0]), v, t.iloc[0]))
-        moves.sort(key=lambda m: m[0])
         if moves:
-            out.append("- **Which effect moves the curve** (OpenCV + CRA success, the variant minus `clean` on the "
-                       "same frames over all distances, Newcombe 95 % interval and exact McNemar test): "
-                       + ", ".join(f"`{v}` {_diff_text(r)} ({pvalue(r['p_mcnemar'])})" for _, v, r in moves) + ".")
+            out += _effect_lines(moves, long, det)
     for v, label in (("clean", "clean baseline"), ("all", "everything together"),
                      ("all_but_shadow", "everything but the shadow")):
         w = wide[(wide["variant"] == v) & (wide["detector"] == det)]
@@ -417,9 +415,23 @@ def _comparison(long, wide, fp, gain, variants, paper_d, paper_fps, info, oc, fr
 
         lo, hi = wilson_ci(n / 2, n)
         n_var = int(long[(long["variant"] == variants[0]) & (long["detector"] == det)]["n_visible"].sum())
-        out.append(f"- **Sample size.** {n} frames per point: the 95 % interval of a 0.50 rate is {lo:.2f}-{hi:.2f} "
-                   f"(every interval is in the tables and `realism_points.csv`); the paired comparisons above use the "
-                   f"{n_var} frames of a variant over all distances.")
+        text = (f"- **Sample size.** {n} frames per point: the 95 % interval of a 0.50 rate is {lo:.2f}-{hi:.2f} "
+                f"(every interval is in the tables and `realism_points.csv`); the paired comparisons above use the "
+                f"{n_var} frames of a variant over all distances.")
+        c = wide[(wide["variant"] == "clean") & (wide["detector"] == det)]
+        if len(c) and n_var:
+            p1 = float(c["mean_visible"].iloc[0])
+            pw = detectable_power(p1, n_var)
+            if pw is not None:
+                need = frames_for_power(p1)
+                n_pts = len(long[(long["variant"] == "clean") & (long["detector"] == det)])
+                text += (f" To detect a drop of {DETECTABLE_DIFF:g} from the clean rate {p1:.2f} (two-sided, "
+                         f"{ALPHA:g}) these {n_var} frames per variant had power {pw:.2f}; "
+                         f"{POWER_TARGET * 100:.0f} % needs {need} frames per variant"
+                         + (f", {math.ceil(need / n_pts)} per point over the {n_pts} distances" if n_pts else "")
+                         + " (two independent proportions, arcsine effect size, statsmodels `NormalIndPower`: "
+                         "conservative for these paired frames).")
+        out.append(text)
     vsc = info.get("variant_scenes") or {}
     mot = next((v for v in variants if v in vsc and vsc[v]["sensor"]["blur"]["enabled"]), None)
     if mot:
@@ -447,6 +459,81 @@ def _comparison(long, wide, fp, gain, variants, paper_d, paper_fps, info, oc, fr
                       f"the rig's frame-to-frame jitter is {jit:g} deg (`motion.jitter_angle_deg`).")
                    + " Set `sensor.blur.vibration_deg` to a measured value to replace it.")
     return out
+
+
+#: The difference in detection rate the study should detect, its power and level (the sample-size
+#: statement of the README and the ``frames`` of ``experiments/realism.toml``).
+DETECTABLE_DIFF = 0.15
+POWER_TARGET = 0.8
+ALPHA = 0.05
+
+
+def detectable_power(p_clean: float, n: int, diff: float = DETECTABLE_DIFF, alpha: float = ALPHA):
+    """Power of n frames per variant to detect a drop of ``diff`` from the clean rate ``p_clean``
+    (two independent proportions, Cohen's arcsine h, statsmodels ``NormalIndPower``, two-sided);
+    None when the drop leaves [0, 1]."""
+    from statsmodels.stats.power import NormalIndPower
+    from statsmodels.stats.proportion import proportion_effectsize
+
+    if not 0 <= p_clean - diff <= 1 or n < 1:
+        return None
+    h = abs(float(proportion_effectsize(p_clean, p_clean - diff)))
+    return float(NormalIndPower().power(effect_size=h, nobs1=n, alpha=alpha, ratio=1.0))
+
+
+def frames_for_power(p_clean: float, diff: float = DETECTABLE_DIFF, power: float = POWER_TARGET,
+                     alpha: float = ALPHA) -> int:
+    """Frames per variant for ``power`` against a drop of ``diff`` from ``p_clean`` (the inverse of
+    :func:`detectable_power`, ``NormalIndPower().solve_power``, rounded up)."""
+    from statsmodels.stats.power import NormalIndPower
+    from statsmodels.stats.proportion import proportion_effectsize
+
+    h = abs(float(proportion_effectsize(p_clean, p_clean - diff)))
+    return int(math.ceil(float(np.squeeze(NormalIndPower().solve_power(effect_size=h, power=power, alpha=alpha,
+                                                                        ratio=1.0)))))
+
+
+def _effect_lines(moves, long, det) -> list[str]:
+    """Each effect against ``clean``, in the experiment's order (not ranked), and what this n can
+    and cannot say: which differences are significant, where the approximate interval and the exact
+    test disagree, and the smallest difference that could reach significance."""
+    from mirrorbench.bench.analysis import mcnemar_exact
+
+    sig = [(v, r) for _, v, r in moves if r["p_mcnemar"] < ALPHA]
+    odd = [v for _, v, r in moves if r["p_mcnemar"] >= ALPHA and (r["diff_lo"] > 0 or r["diff_hi"] < 0)]
+    n_pairs = int(moves[0][2]["n"])
+    cell = long[(long["detector"] == det)]["n_visible"]
+    n_cell = int(cell.max()) if len(cell) else 0
+    need = next((m for m in range(1, n_pairs + 1) if mcnemar_exact(m, 0) < ALPHA), None)
+    best = min(moves, key=lambda m: m[2]["p_mcnemar"])
+    L = ["- **What each effect does** (OpenCV + CRA success, the variant minus `clean` on the same "
+         f"{n_pairs} frames over all distances, Newcombe 95 % interval and exact McNemar test; in the experiment's "
+         "order, not ranked): " + ", ".join(f"`{v}` {_diff_text(r)} ({pvalue(r['p_mcnemar'])})" for _, v, r in moves)
+         + "."]
+    if sig:
+        L.append(f"- **Significant at the {ALPHA:g} level** (uncorrected for the {len(moves)} comparisons): "
+                 + ", ".join(f"`{v}`" for v, _ in sig) + f"; the other {len(moves) - len(sig)} are not, and this "
+                 "study does not order them.")
+    else:
+        L.append(f"- **No effect differs significantly from `clean` at the {ALPHA:g} level** (the smallest p is "
+                 f"{best[2]['p_mcnemar']:.2g}, `{best[1]}`; {len(moves)} comparisons, uncorrected), so this study "
+                 "cannot say which effect matters most: the list above is not a ranking."
+                 + (" " + ", ".join(f"`{v}`" for v in odd) + (" has" if len(odd) == 1 else " have")
+                    + " a Newcombe interval that excludes 0 while the exact test is not significant: the "
+                    "approximate interval and the exact test disagree at this n; the exact test decides." if odd
+                    else ""))
+    parts = []
+    if n_cell:
+        pmin = mcnemar_exact(n_cell, 0)
+        parts.append(f"with {n_cell} frames per cell no single-distance comparison can be significant (the smallest "
+                     f"exact McNemar p with {n_cell} pairs, all discordant one way, is {pmin:.3g})"
+                     if pmin >= ALPHA else f"{n_cell} frames per cell")
+    if need is not None:
+        parts.append(f"over the {n_pairs} pairs of a variant a difference needs at least {need} discordant pairs, "
+                     f"all one way (a difference of {need / n_pairs:.2f}), to reach p < {ALPHA:g}")
+    if parts:
+        L.append("- **What this n can show:** " + "; ".join(parts) + ".")
+    return L
 
 
 def frames_with_points(info, frames):
