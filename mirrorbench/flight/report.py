@@ -261,6 +261,9 @@ def write_landing_report(out: Path, exp, runs: pd.DataFrame, replay_rows: pd.Dat
     _atomic_df(outdoor, out / "outdoor.csv", "csv")
     if not replay_rows.empty:
         _atomic_df(replay_rows, out / "replay.csv", "csv")
+    episodes, fs_counts = failsafe_tables(out, exp, runs)
+    _atomic_df(episodes, out / "failsafe_episodes.csv", "csv")
+    _atomic_df(fs_counts, out / "failsafes.csv", "csv")
     plots = {}
     if len(main):
         plots["fig13"] = plot_errors(main, out / "fig13_landing_errors.png", scene.marker.side_m,
@@ -286,9 +289,84 @@ def write_landing_report(out: Path, exp, runs: pd.DataFrame, replay_rows: pd.Dat
     if sp is not None:
         plots["sensitivity"] = sp
     validated = _write_validated(out, exp, scene, err, main, run_info.get("code_sha256"))
-    readme = _readme(out, exp, runs, main, err, t2c, pairs, sens, outdoor, replay_rows, run_info, plots, validated, scene)
+    readme = _readme(out, exp, runs, main, err, t2c, pairs, sens, outdoor, replay_rows, run_info, plots, validated, scene,
+                     episodes, fs_counts)
     (out / "README.md").write_text(readme)
     return out / "README.md"
+
+
+def failsafe_tables(out: Path, exp, runs: pd.DataFrame):
+    """(every failsafe episode, counts per group x controller) from the flights' state logs
+    (:func:`mirrorbench.flight.episodes.episode_tables`), with each group's hover thresholds."""
+    from mirrorbench.flight.episodes import episode_tables
+    from mirrorbench.flight.params import flight_params_from_dict
+
+    thr = {}
+    for g in exp.groups:
+        st = flight_params_from_dict(g.params, exp.source).strategy
+        thr[(g.name, g.variant)] = (st.video_freeze_hold_s, st.state_stale_hold_s)
+    return episode_tables(runs, Path(out) / "flights", thr)
+
+
+def _episode_cell(fs: pd.DataFrame, group: str, controller: str) -> str:
+    r = fs[(fs["group"] == group) & (fs["controller"] == controller)]
+    if r.empty:
+        return "n/a"
+    r = r.iloc[0]
+    return f"{r['landings_with_episode']}/{r['landings']} ({r['episodes']} episodes)"
+
+
+def _failsafe_lines(runs: pd.DataFrame, episodes: pd.DataFrame, fs: pd.DataFrame) -> list[str]:
+    """The failsafe section: what an episode is, the counts table, each main-group episode, the rest
+    summarised, the end reasons and the hover ticks -- all from the state logs."""
+    from mirrorbench.flight.episodes import OFF_NOMINAL
+
+    L = ["## Failsafes and end reasons\n",
+         "Every stretch a landing spent outside the nominal sequence, counted from each flight's state log "
+         "(`flights/<id>/summary.json`, `mirrorbench/flight/episodes.py`): an *episode* begins when the flight enters "
+         + ", ".join(f"`{s}`" for s in OFF_NOMINAL) + " and ends when it is back in the nominal sequence "
+         "(*recovered*) or on the ground. A landing whose episodes all recovered still ends `nominal` and counts as "
+         "\"landed without failsafe\" above. `failsafe_episodes.csv` has every episode, `failsafes.csv` these "
+         "counts.\n",
+         "| group | controller | landings | landings with an episode | episodes | recovered | ended in a failsafe landing | "
+         + " | ".join(f"`{s}` entries" for s in OFF_NOMINAL) + " | hover ticks (frozen video / stale state) |",
+         "|---|---|---|---|---|---|---|" + "---|" * len(OFF_NOMINAL) + "---|"]
+    for r in fs.itertuples(index=False):
+        L.append(f"| {r.group} | {r.controller} | {r.landings} | {r.landings_with_episode} | {r.episodes} | "
+                 f"{r.episodes_recovered} | {r.episodes_landed_by_failsafe} | "
+                 + " | ".join(str(getattr(r, f"entries_{s}")) for s in OFF_NOMINAL) + f" | {r.hover_ticks} |")
+    L.append("")
+    for r in fs.itertuples(index=False):
+        e = episodes[(episodes["group"] == r.group) & (episodes["controller"] == r.controller)]
+        head = f"- **{r.group} / {r.controller}**: "
+        if r.n_logs_missing:
+            head += f"({r.n_logs_missing} of {r.landings} state logs missing, not counted) "
+        if not len(e):
+            L.append(head + f"none of {r.landings} landings left the nominal sequence.")
+            continue
+        text = (head + f"{r.landings_with_episode} of {r.landings} landings left the nominal sequence, "
+                f"{r.episodes} episode{'s' if r.episodes != 1 else ''}: {r.episodes_recovered} recovered, "
+                f"{r.episodes_landed_by_failsafe} ended in a failsafe landing")
+        if r.group == "main" or len(e) <= 3:
+            text += " -- " + "; ".join(f"`{x.landing_id}` at {x.t_start_s:.1f} s, {x.path}"
+                                     for x in e.itertuples(index=False))
+        else:
+            by = e.groupby("path", sort=False).size()
+            text += " (" + "; ".join(f"{n} x {p}" for p, n in by.items()) + ")"
+        rec_nominal = e[e["recovered"]].drop_duplicates("landing_id")
+        if len(rec_nominal) and (rec_nominal["end_reason"] == "nominal").all() and r.episodes_landed_by_failsafe == 0:
+            text += "; every one of these landings ended `nominal`, so the results table counts them as landed without failsafe"
+        L.append(text + ".")
+    hov = int(fs["hover_ticks"].sum())
+    L.append(f"- Failsafe hovers on a frozen video or a stale state (not a state change; from `flight.parquet`): "
+             + (f"{hov} ticks in all." if hov else "none in any landing."))
+    L.append("")
+    L.append("End reasons:\n")
+    reasons = runs.groupby(["group", "controller", "end_reason"]).size().reset_index(name="n")
+    for _, r in reasons.iterrows():
+        L.append(f"- {r['group']} / {r['controller']}: {r['n']} x `{r['end_reason']}`")
+    L.append("")
+    return L
 
 
 def _sensitivity_table(runs: pd.DataFrame, exp) -> pd.DataFrame:
@@ -375,7 +453,8 @@ def _write_validated(out: Path, exp, scene, err: pd.DataFrame, main: pd.DataFram
     return {"written": written, "metrics": metrics}
 
 
-def _readme(out, exp, runs, main, err, t2c, pairs, sens, outdoor, replay_rows, run_info, plots, validated, scene) -> str:
+def _readme(out, exp, runs, main, err, t2c, pairs, sens, outdoor, replay_rows, run_info, plots, validated, scene,
+            episodes=None, fs_counts=None) -> str:
     from mirrorbench.flight.params import FlightParams, flight_params_from_dict
 
     P = flight_params_from_dict(exp.groups[0].params, exp.source)
@@ -418,16 +497,26 @@ def _readme(out, exp, runs, main, err, t2c, pairs, sens, outdoor, replay_rows, r
     L.append("- Wall time per landing (main group, as flown): " + ", ".join(f"{c} {w:.0f} s" for c, w in mw.items()) + ".\n")
 
     L.append(f"## Results (indoor, {'rendered' if F.frames == 'render' else 'synthetic'} frames)\n")
-    L.append("| controller | n | landed without failsafe | on the marker | mean error (cm) [95 % CI] | median / max (cm) | "
-             "mean time (s) [95 % CI] |")
-    L.append("|---|---|---|---|---|---|---|")
+    if fs_counts is None:
+        episodes, fs_counts = failsafe_tables(out, exp, runs)
+    L.append("| controller | n | landed without failsafe (end of flight) | left the nominal sequence (hold, search, ...) | "
+             "on the marker | mean error (cm) [95 % CI] | median / max (cm) | mean time (s) [95 % CI] |")
+    L.append("|---|---|---|---|---|---|---|---|")
     for _, r in err.iterrows():
         L.append(f"| {r['controller']} | {r['n']} | {r['success']}/{r['n']} [{r['success_ci_lo']:.2f}, {r['success_ci_hi']:.2f}] | "
+                 f"{_episode_cell(fs_counts, 'main', r['controller'])} | "
                  f"{r['on_marker']}/{r['n']} [{r['on_marker_ci_lo']:.2f}, {r['on_marker_ci_hi']:.2f}] | "
                  f"{_fmt(r['mean_error_cm'])} [{_fmt(r['ci_lo_cm'])}, {_fmt(r['ci_hi_cm'])}] | "
                  f"{_fmt(r['median_cm'])} / {_fmt(r['max_cm'])} | {_fmt(r['mean_duration_s'])} "
                  f"[{_fmt(r['duration_ci_lo_s'])}, {_fmt(r['duration_ci_hi_s'])}] |")
-    L.append(f"| paper (Table 2, real Tello) | 10 | 10/10 | 10/10 | {PAPER_MEAN_ERROR_CM} | - | {PAPER_MEAN_TIME_S} |\n")
+    L.append(f"| paper (Table 2, real Tello) | 10 | 10/10 | not reported | 10/10 | {PAPER_MEAN_ERROR_CM} | - | {PAPER_MEAN_TIME_S} |\n")
+    left = [(r.controller, r.landings_with_episode, r.landings) for r in fs_counts.itertuples(index=False)
+            if r.group == "main"]
+    if any(k for _, k, _ in left):
+        L.append("*Landed without failsafe* counts how a flight ended; "
+                 + ", ".join(f"{k} of {n} `{c}` landings" for c, k, n in left)
+                 + " left the nominal sequence on the way (lost the marker: `hold`, `search`; see *Failsafes* "
+                 "below).\n")
     L.append("Table 2 layout (mean seconds per step, bootstrap 95 % CI; `table2.csv` has every run):\n")
     L.append("| step | paper mean (max) | " + " | ".join(exp.controllers) + " |")
     L.append("|---|---|" + "---|" * len(exp.controllers))
@@ -546,11 +635,9 @@ def _readme(out, exp, runs, main, err, t2c, pairs, sens, outdoor, replay_rows, r
                      f"{_fmt(r['mean_error_cm'])} [{_fmt(r['ci_lo_cm'])}, {_fmt(r['ci_hi_cm'])}] | "
                      f"{_fmt(r['mean_duration_s'])} [{_fmt(r['duration_ci_lo_s'])}, {_fmt(r['duration_ci_hi_s'])}] |")
         L.append("")
-    L.append("## Failsafes and end reasons\n")
-    reasons = runs.groupby(["group", "controller", "end_reason"]).size().reset_index(name="n")
-    for _, r in reasons.iterrows():
-        L.append(f"- {r['group']} / {r['controller']}: {r['n']} x `{r['end_reason']}`")
-    L.append("")
+    if fs_counts is None:
+        episodes, fs_counts = failsafe_tables(out, exp, runs)
+    L += _failsafe_lines(runs, episodes, fs_counts)
     L.append("## Validated parameters\n")
     crit = exp.criteria
     L.append(f"Criteria (main group): landed without failsafe >= {crit.success_rate_min:g}, on the marker >= "
