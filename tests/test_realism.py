@@ -240,3 +240,27 @@ def test_realism_crops_survive_the_cache(run_dir, tmp_path):
     assert main(["report", str(tmp_path)]) == 0
     assert (tmp_path / "realism_crops.png").read_bytes() == (out / "realism_crops.png").read_bytes()
     assert "![crops](realism_crops.png)" in (tmp_path / "README.md").read_text()
+
+
+def test_realism_effects_are_listed_in_order_and_only_significant_ones_named():
+    """The effect list keeps the experiment's order (no ranking by the point estimate) and names as
+    significant only variants with an exact McNemar p below 0.05; at 4 pairs per cell it says no
+    single-distance comparison can be significant."""
+    from mirrorbench.bench.analysis import paired_detection
+    from mirrorbench.bench.reports.realism import _effect_lines
+
+    clean = np.ones(20, bool)
+    worse = clean.copy()
+    worse[:7] = False                          # 7 of 20 lost, all one way: p = 2 / 2^7 < 0.05
+    small = clean.copy()
+    small[:2] = False                          # 2 lost: p = 0.5
+    moves = [(0.0, "defocus", paired_detection(clean, clean)), (-0.35, "sensor", paired_detection(worse, clean)),
+             (-0.1, "h264", paired_detection(small, clean))]
+    long = pd.DataFrame({"detector": "opencv+cra", "n_visible": [4] * 5})
+    text = "\n".join(_effect_lines(moves, long, "opencv+cra"))
+    assert text.index("`defocus`") < text.index("`sensor`") < text.index("`h264`")
+    assert "**Significant at the 0.05 level** (uncorrected for the 3 comparisons): `sensor`;" in text
+    assert "no single-distance comparison can be significant (the smallest exact McNemar p with 4 pairs" in text
+    assert "at least 6 discordant pairs, all one way (a difference of 0.30)" in text
+    none = "\n".join(_effect_lines(moves[:1] + moves[2:], long, "opencv+cra"))
+    assert "**No effect differs significantly from `clean` at the 0.05 level** (the smallest p is 0.5, `h264`" in none
