@@ -515,8 +515,12 @@ def _readme(out, exp, runs, main, err, t2c, pairs, sens, outdoor, replay_rows, r
     if any(k for _, k, _ in left):
         L.append("*Landed without failsafe* counts how a flight ended; "
                  + ", ".join(f"{k} of {n} `{c}` landings" for c, k, n in left)
-                 + " left the nominal sequence on the way (lost the marker: `hold`, `search`; see *Failsafes* "
-                 "below).\n")
+                 + " left the nominal sequence on the way (states "
+                 + ", ".join(f"`{x}`" for x in dict.fromkeys(t for st in episodes.loc[episodes["group"] == "main", "states"]
+                                                              for t in st.split(">")))
+                 + "; triggered by " + ", ".join(f"`{x}`" for x in sorted(set(episodes.loc[episodes["group"] == "main",
+                                                                                           "trigger"])))
+                 + "; see *Failsafes* below).\n")
     L.append("Table 2 layout (mean seconds per step, bootstrap 95 % CI; `table2.csv` has every run):\n")
     L.append("| step | paper mean (max) | " + " | ".join(exp.controllers) + " |")
     L.append("|---|---|" + "---|" * len(exp.controllers))

@@ -185,8 +185,8 @@ def _definition_lines(levels) -> list[str]:
             "\"with specific variations depending on lighting conditions\", and defines it by no rate: it states no "
             "number of frames, no threshold and no rule for its +/-. So any level is our choice, and the limit "
             "moves with it; we give " + " and ".join(f"{x:g}" for x, _ in levels)
-            + " (recognised in half the frames, and in nine of ten), and the farthest single detection, which "
-            "grows with the number of frames tried.", ""]
+            + " (" + ", ".join(f"recognised in {x * 100:g} % of the frames" for x, _ in levels)
+            + "), and the farthest single detection, which grows with the number of frames tried.", ""]
 
 
 def _paper_lines(info, rng, levels) -> list[str]:
