@@ -52,6 +52,90 @@ def test_newcombe_interval_at_identical_outcomes_is_symmetric_about_zero():
     assert all(math.isnan(v) for v in analysis.newcombe_paired_ci(0, 0, 0, 0))
 
 
+# ----------------------------------------------------------------------------- equivalence (TOST)
+def _pairs(n10, n01, n11, n00):
+    a = np.r_[np.ones(n10), np.zeros(n01), np.ones(n11), np.zeros(n00)].astype(bool)
+    b = np.r_[np.zeros(n10), np.ones(n01), np.ones(n11), np.zeros(n00)].astype(bool)
+    return a, b
+
+
+@pytest.mark.parametrize("n10, n01, n11, n00, equivalent", [(13, 6, 125, 16, False),   # the spp study's forward view
+                                                            (30, 25, 1700, 245, True),
+                                                            (2, 9, 40, 9, False)])
+def test_tost_paired_is_two_one_sided_t_tests_by_hand(n10, n01, n11, n00, equivalent):
+    """d = (n10 - n01) / n, s^2 = (n10 + n01 - n d^2) / (n - 1); the TOST p is the larger of
+    P(T > (d + m) / se) and P(T < (d - m) / se) with n - 1 degrees of freedom."""
+    from scipy import stats
+
+    a, b = _pairs(n10, n01, n11, n00)
+    n, m = len(a), 0.05
+    d = (n10 - n01) / n
+    se = math.sqrt((n10 + n01 - n * d * d) / (n - 1) / n)
+    p = max(stats.t.sf((d + m) / se, n - 1), stats.t.cdf((d - m) / se, n - 1))
+    t95 = stats.t.ppf(0.95, n - 1)
+    r = analysis.tost_paired(a, b, m)
+    assert r["tost_method"] == "paired t" and r["tost_discordant"] == n10 + n01
+    assert r["tost_p"] == pytest.approx(p, rel=1e-9)
+    assert (r["tost_ci_lo"], r["tost_ci_hi"]) == pytest.approx((d - t95 * se, d + t95 * se), rel=1e-9)
+    assert r["tost_equivalent"] is equivalent
+    assert equivalent == bool(p < 0.05) == bool(-m < r["tost_ci_lo"] and r["tost_ci_hi"] < m)
+
+
+def test_tost_power_and_sample_size_against_a_simulation():
+    """At a true difference of 0 with 6 % discordant pairs (3 % each way): the stated power of n
+    pairs is the rejection rate of the TOST on simulated samples, and n_for_power reaches 80 %."""
+    from scipy import stats
+
+    rng = np.random.default_rng(4)
+    p_disc, m = 0.06, 0.05
+    for n in (150, 300):
+        sims = 4000
+        c = rng.multinomial(n, [p_disc / 2, p_disc / 2, 1 - p_disc], size=sims)
+        d = (c[:, 0] - c[:, 1]) / n
+        s2 = (c[:, 0] + c[:, 1] - n * d * d) / (n - 1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            se = np.sqrt(s2 / n)
+            p = np.maximum(stats.t.sf((d + m) / se, n - 1), stats.t.cdf((d - m) / se, n - 1))
+        sim_power = float(np.mean(np.where(se > 0, p, 1.0) < 0.05))
+        assert analysis.tost_power_paired(p_disc, n, m) == pytest.approx(sim_power, abs=0.04), n
+    n80 = analysis.tost_n_paired(p_disc, m)
+    assert analysis.tost_power_paired(p_disc, n80, m) >= 0.8 > analysis.tost_power_paired(p_disc, n80 - 1, m)
+    # the spp study's forward view: 19 discordant of 160
+    assert analysis.tost_power_paired(19 / 160, 160, m) == pytest.approx(0.145, abs=0.005)
+    assert analysis.tost_n_paired(19 / 160, m) == 409
+
+
+def test_tost_without_discordant_pairs_uses_the_exact_bound():
+    """No discordant pair: |difference| <= discordance rate <= 1 - alpha^(1/n) (exact, one-sided);
+    statsmodels' t-test would return p = 0 (no variance) and call 32 pairs equivalent."""
+    a, b = _pairs(0, 0, 32, 0)
+    r = analysis.tost_paired(a, b, 0.05)
+    assert r["tost_method"] == "exact bound" and not r["tost_equivalent"]
+    assert r["tost_ci_hi"] == pytest.approx(1 - 0.05 ** (1 / 32)) and r["tost_ci_lo"] == -r["tost_ci_hi"]
+    assert r["tost_p"] == pytest.approx(0.95 ** 32) and r["tost_n_for_power"] == 59 and r["tost_power"] == 0.0
+    r59 = analysis.tost_paired(*_pairs(0, 0, 50, 9), 0.05)
+    assert r59["tost_equivalent"] and r59["tost_ci_hi"] < 0.05 < 1 - 0.05 ** (1 / 58)
+
+
+def test_hand_written_wilson_and_mcnemar_agree_with_statsmodels():
+    """statsmodels computes the same intervals and p-values to rounding (not bit for bit: up to
+    4e-16 apart, and its Wilson upper bound at k = n can be 0.9999999999999999 where ours is 1),
+    so the project keeps its own and this pins them to the reference implementation."""
+    from statsmodels.stats.contingency_tables import mcnemar
+    from statsmodels.stats.proportion import proportion_confint
+
+    from mirrorbench.bench.scoring import wilson_ci
+
+    for n in (1, 4, 7, 20, 32, 160, 333):
+        for k in range(n + 1):
+            assert wilson_ci(k, n) == pytest.approx(proportion_confint(k, n, alpha=0.05, method="wilson"), abs=1e-12)
+        assert wilson_ci(n, n)[1] == 1.0 and wilson_ci(0, n)[0] >= 0.0
+    for n10 in range(0, 40):
+        for n01 in range(0, 40):
+            ref = mcnemar([[0, n10], [n01, 0]], exact=True).pvalue
+            assert analysis.mcnemar_exact(n10, n01) == pytest.approx(ref, abs=1e-12)
+
+
 # ----------------------------------------------------------------------------- paired error
 def test_paired_error_sees_a_shift_and_not_noise():
     rng = np.random.default_rng(3)
@@ -63,6 +147,28 @@ def test_paired_error_sees_a_shift_and_not_noise():
     assert shifted["p_wilcoxon"] < 1e-6 and shifted["n"] == 80
     assert analysis.paired_error([1.0, 2.0], [1.0, 2.0])["p_wilcoxon"] == 1.0
     assert analysis.paired_error([], [])["n"] == 0
+
+
+# ----------------------------------------------------------------------------- effective rate interval
+def test_effective_rate_ci_is_the_points_rate_with_a_bootstrap_interval():
+    """On the committed Table 1 frames: the estimate is points.csv's effective_rate_fps (successes /
+    processing time), inside its interval; a point whose frames all succeed in equal time has a
+    zero-width interval; blind points have none."""
+    from pathlib import Path
+
+    d = Path(__file__).resolve().parents[1] / "reports" / "table1"
+    frames = pd.read_parquet(d / "frames.parquet")
+    pts = pd.read_csv(d / "points.csv")
+    e = analysis.effective_rate_ci(frames, n_boot=300).merge(pts, on=["point", "detector"], suffixes=("", "_pts"))
+    vis = e[~e["blind"]]
+    np.testing.assert_allclose(vis["effective_rate_fps"], vis["effective_rate_fps_pts"], rtol=1e-5)
+    assert (vis["effective_rate_fps_ci_lo"] <= vis["effective_rate_fps"]).all()
+    assert (vis["effective_rate_fps"] <= vis["effective_rate_fps_ci_hi"]).all()
+    assert e.loc[e["blind"], "effective_rate_fps_ci_lo"].isna().all()
+    const = pd.DataFrame({"point": 0, "detector": "x", "frame": range(10), "detected": True, "in_view": True,
+                          "proc_time_s": 0.01})
+    r = analysis.effective_rate_ci(const, n_boot=100).iloc[0]
+    assert r["effective_rate_fps"] == pytest.approx(100) == r["effective_rate_fps_ci_lo"] == r["effective_rate_fps_ci_hi"]
 
 
 # ----------------------------------------------------------------------------- range limit
@@ -107,6 +213,42 @@ def test_range_limit_recovers_the_50_percent_distance_with_an_interval():
     # another threshold: p(d) = 0.8 lies nearer than p(d) = 0.5
     r8 = analysis.range_limit(d, k, n, level=0.8, n_boot=200)
     assert r8["d_limit_m"] < r["d_limit_m"] - 0.2
+
+
+def test_range_limit_at_0_9_recovers_a_known_logistic_crossing():
+    """p(d) = 1 / (1 + exp(s (d - d50))) crosses 0.9 at d50 - ln 9 / s: 9.1 - ln 9 / 3 = 8.368 m."""
+    rng = np.random.default_rng(12)
+    d = np.arange(6.0, 11.01, 0.25)
+    n = np.full(len(d), 96)
+    d50, s = 9.1, 3.0
+    k = rng.binomial(n, 1 / (1 + np.exp(s * (d - d50))))
+    true90 = d50 - math.log(9) / s
+    r90 = analysis.range_limit(d, k, n, level=0.9, n_boot=400, seed=0)
+    r50 = analysis.range_limit(d, k, n, level=0.5, n_boot=400, seed=0)
+    assert r90["method"] == "logistic" and abs(r90["d_limit_m"] - true90) < 0.1
+    assert r90["ci_lo_m"] < true90 < r90["ci_hi_m"] and r90["ci_hi_m"] - r90["ci_lo_m"] < 0.4
+    # one fit: the 0.9 crossing is the 0.5 crossing moved by ln 9 / slope
+    assert r90["d_limit_m"] == pytest.approx(r50["d_limit_m"] - math.log(9) / r50["slope_per_m"], abs=1e-9)
+    assert r90["slope_per_m"] == r50["slope_per_m"] and r90["gof_p"] == r50["gof_p"]
+
+
+def test_committed_range_csv_gives_both_levels_from_one_fit():
+    """reports/range/range.csv: the 0.9 columns (``_p90``) next to the old 0.5 ones, both crossings of
+    the same logistic (to the CSV's 4 significant digits), the 0.9 limit nearer, inside its interval."""
+    from pathlib import Path
+
+    t = pd.read_csv(Path(__file__).resolve().parents[1] / "reports" / "range" / "range.csv")
+    for c in ("max_distance_m", "max_distance_ci_lo_m", "max_distance_ci_hi_m", "method", "max_distance_p90_m",
+              "max_distance_p90_ci_lo_m", "max_distance_p90_ci_hi_m", "method_p90", "found_max_distance_p90_m"):
+        assert c in t.columns, c
+    assert (t["success_threshold"] == 0.5).all()
+    lg = t[(t["method"] == "logistic") & (t["method_p90"] == "logistic")]
+    assert len(lg) == len(t)
+    np.testing.assert_allclose(lg["max_distance_p90_m"], lg["max_distance_m"] - np.log(9) / lg["slope_per_m"],
+                               rtol=2e-3)
+    assert (lg["max_distance_p90_ci_lo_m"] < lg["max_distance_p90_m"]).all()
+    assert (lg["max_distance_p90_m"] < lg["max_distance_p90_ci_hi_m"]).all()
+    assert (lg["max_distance_p90_ci_hi_m"] <= lg["max_distance_ci_hi_m"]).all()
 
 
 def test_range_limit_separated_never_failing_and_never_recognised():

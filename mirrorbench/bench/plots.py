@@ -50,20 +50,34 @@ def _shade_blind(ax, x, blind):
 
 def rate_vs(points, x_col: str, x_label: str, path: Path, y: str = "detection_rate",
             y_label: str = "detection rate", x_scale: float = 1.0, reference: dict | None = None,
-            title: str = "", ci: bool = True, ylim=None, xlog: bool = False, legend_loc: str = "best"):
-    """Line plot of ``points[y]`` vs ``points[x_col]`` per detector (95 % Wilson CI band for rates),
-    blind points shaded; ``reference``: {label: (x, y)} drawn dashed (e.g. the paper's numbers)."""
+            title: str = "", ci: bool = True, ylim=None, xlog: bool = False):
+    """``points[y]`` vs ``points[x_col]`` per detector, each point with its 95 % interval (the Wilson
+    interval ``rate_ci_lo``/``rate_ci_hi`` for the detection rate, else ``{y}_ci_lo``/``{y}_ci_hi``
+    where present), the detectors side by side; blind points shaded; ``reference``: {label: (x, y)}
+    drawn dashed (e.g. the paper's numbers, which carry no interval). The legend sits outside the
+    axes, to the right, so it never covers a point."""
     plt = _plt()
-    fig, ax = plt.subplots(figsize=(7.5, 4.2))
+    fig, ax = plt.subplots(figsize=(10.0, 4.4))
     blind = points.groupby(x_col)["blind"].all()
     _shade_blind(ax, blind.index.to_numpy() * x_scale, blind.to_numpy())
-    for det, g in points.groupby("detector", sort=False):
-        g = g.sort_values(x_col)
-        x = g[x_col].to_numpy() * x_scale
-        ax.plot(x, g[y], "o-", color=COLOURS.get(det), label=METHOD_ROWS.get(det, det))
-        if ci and y == "detection_rate":
-            ax.fill_between(x, g["rate_ci_lo"], g["rate_ci_hi"], color=COLOURS.get(det), alpha=0.15,
-                            linewidth=0)
+    lo_c, hi_c = ("rate_ci_lo", "rate_ci_hi") if y == "detection_rate" else (f"{y}_ci_lo", f"{y}_ci_hi")
+    has_ci = ci and {lo_c, hi_c} <= set(points.columns)
+    dets = list(dict.fromkeys(points["detector"]))
+    ux = np.unique(points[x_col].to_numpy(float) * x_scale)
+    step = float(np.min(np.diff(ux))) if len(ux) > 1 else 1.0
+    for k, det in enumerate(dets):
+        g = points[points["detector"] == det].sort_values(x_col)
+        off = (k - (len(dets) - 1) / 2) * 0.15
+        x = g[x_col].to_numpy(float) * x_scale
+        x = x * 2 ** off if xlog else x + off * step
+        v = g[y].to_numpy(float)
+        c = COLOURS.get(det)
+        ax.plot(x, v, "-", color=c, lw=1.2, alpha=0.8)
+        if has_ci:
+            ax.errorbar(x, v, yerr=[v - g[lo_c].to_numpy(float), g[hi_c].to_numpy(float) - v], fmt="o", ms=5,
+                        color=c, capsize=3, elinewidth=1.0, label=f"{METHOD_ROWS.get(det, det)} (95 % CI)")
+        else:
+            ax.plot(x, v, "o", ms=5, color=c, label=METHOD_ROWS.get(det, det))
     for k, (label, (rx, ry)) in enumerate((reference or {}).items()):
         ax.plot(np.asarray(rx), np.asarray(ry), "s--", ms=4, color=["tab:blue", "tab:orange", "k"][k % 3],
                 alpha=0.6, label=label)
@@ -74,7 +88,7 @@ def rate_vs(points, x_col: str, x_label: str, path: Path, y: str = "detection_ra
     if ylim:
         ax.set_ylim(*ylim)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8, loc=legend_loc)
+    ax.legend(fontsize=7.5, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
     if title:
         ax.set_title(title, fontsize=10)
     return _save(fig, path)
@@ -137,14 +151,15 @@ def detection_plots(pts, info, out, x_col, x_label, x_scale, reference_eff=None,
     """``detection_rate.png`` and ``effective_rate.png`` in ``out`` (optionally with reference
     series, e.g. the paper's); returns the paths."""
     files = []
-    loc = "lower left" if reference_eff or reference_rate else "best"
     files.append(rate_vs(pts, x_col, x_label, out / "detection_rate.png", x_scale=x_scale,
-                         reference=reference_rate, ylim=(-0.03, 1.03), legend_loc=loc,
+                         reference=reference_rate, ylim=(-0.03, 1.03),
                          title="Detection rate (frames with a correct detection / visible frames), 95 % Wilson CI"))
+    boot = "effective_rate_fps_ci_lo" in pts.columns
     files.append(rate_vs(pts, x_col, x_label, out / "effective_rate.png", y="effective_rate_fps",
                          y_label="effective recognition rate (successful detections / s)",
-                         x_scale=x_scale, reference=reference_eff, ci=False, legend_loc=loc,
-                         title="Effective recognition rate (this machine)"))
+                         x_scale=x_scale, reference=reference_eff, ci=boot,
+                         title="Effective recognition rate (this machine)"
+                               + (", 95 % bootstrap CI over the frames" if boot else "")))
     return files
 
 
@@ -153,76 +168,130 @@ VARIANT_COLOURS = ("k", "tab:purple", "tab:red", "tab:orange", "tab:brown", "tab
 
 
 def realism_rates(long, path: Path, variants, detectors):
-    """Detection rate vs distance, one panel per detector, one line per variant."""
-
+    """Detection rate vs distance, one small panel per variant (every panel on the same axes), each
+    detector with its 95 % Wilson interval on every point (side by side), the ``clean`` baseline's
+    rates drawn thin and grey in every other panel for reference; the legend in a panel of its own."""
     plt = _plt()
-    fig, axes = plt.subplots(1, len(detectors), figsize=(6.0 * len(detectors), 5.0), sharey=True, squeeze=False)
-    for ax, det in zip(axes[0], detectors):
-        for k, v in enumerate(variants):
+    n = len(variants)
+    cols = 4
+    rows = (n + 1 + cols - 1) // cols          # one extra slot for the legend
+    fig, axes = plt.subplots(rows, cols, figsize=(3.3 * cols, 2.6 * rows), sharex=True, sharey=True, squeeze=False)
+    flat = axes.ravel()
+    dists = np.sort(long["distance_cm"].unique())
+    step = float(np.min(np.diff(dists))) if len(dists) > 1 else 1.0
+    handles = {}
+    for ax, v in zip(flat, variants):
+        if v != "clean":
+            for det in detectors[:1]:
+                c = long[(long["variant"] == "clean") & (long["detector"] == det)].sort_values("distance_cm")
+                (h,) = ax.plot(c["distance_cm"], c["detection_rate"], "-", color="0.6", lw=1.0, zorder=1)
+                handles.setdefault(f"clean, {METHOD_ROWS.get(det, det)} (reference, no CI)", h)
+        for k, det in enumerate(detectors):
             g = long[(long["variant"] == v) & (long["detector"] == det)].sort_values("distance_cm")
-            style = "o-" if v in ("clean", "all") else ".--"
-            ax.plot(g["distance_cm"], g["detection_rate"], style, color=VARIANT_COLOURS[k % len(VARIANT_COLOURS)],
-                    lw=2.2 if v in ("clean", "all") else 1.2, label=v)
-        ax.set_title(METHOD_ROWS.get(det, det))
-        ax.set_xlabel("horizontal distance (cm)")
-        ax.set_ylim(-0.03, 1.03)
+            x = g["distance_cm"].to_numpy(float) + (k - (len(detectors) - 1) / 2) * 0.12 * step
+            y = g["detection_rate"].to_numpy(float)
+            col = COLOURS.get(det)
+            h = ax.errorbar(x, y, yerr=[y - g["rate_ci_lo"].to_numpy(float), g["rate_ci_hi"].to_numpy(float) - y],
+                            fmt="o-", ms=3.5, lw=1.0, color=col, capsize=2, elinewidth=0.9, zorder=3)
+            handles.setdefault(f"{METHOD_ROWS.get(det, det)} (95 % Wilson CI)", h)
+        ax.set_title(v, fontsize=9)
+        ax.set_ylim(-0.05, 1.08)
         ax.grid(alpha=0.3)
-    axes[0][0].set_ylabel("detection rate (strict corners)")
-    handles, labels = axes[0][0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="lower center", fontsize=8, ncol=min(6, len(labels)), frameon=False)
-    fig.tight_layout(rect=(0, 0.1, 1, 1))
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-
-
-def realism_gain(gain, path: Path):
-    """CRA's gain in mean detection rate per variant (bar chart)."""
-    plt = _plt()
-    fig, ax = plt.subplots(figsize=(7.5, 3.6))
-    ax.bar(gain["variant"], gain["cra_gain"], color="tab:blue")
-    ax.axhline(0, color="k", lw=0.8)
-    ax.set_ylabel("CRA gain in mean detection rate")
-    ax.set_title("OpenCV + CRA minus OpenCV, mean over the visible distances")
-    ax.tick_params(axis="x", rotation=30)
+    for ax in flat[n:]:
+        ax.axis("off")
+    for ax in axes[:, 0]:
+        ax.set_ylabel("detection rate")
+    for ax in axes[-1]:
+        ax.set_xlabel("distance (cm)")
+        ax.xaxis.set_tick_params(labelbottom=True)
+    for r in range(rows - 1):                   # panels above an empty slot need their own x labels
+        for cc in range(cols):
+            if r * cols + cc < n and (r + 1) * cols + cc >= n:
+                axes[r, cc].set_xlabel("distance (cm)")
+                axes[r, cc].xaxis.set_tick_params(labelbottom=True)
+    flat[n].legend(list(handles.values()), list(handles.keys()), loc="center", fontsize=8, frameon=False)
+    n_cell = int(long["n_visible"].max()) if len(long) else 0
+    fig.suptitle(f"Detection rate (strict corners) by variant, {n_cell} frames per point", fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
 
-def range_rate(points, fits, x_col: str, x_label: str, path: Path, level: float, title: str = ""):
-    """Detection rate vs distance per detector (95 % Wilson band), the fitted logistic curve
-    (dashed) and the limit with its 95 % interval (a bar at ``level``); ``fits``: rows of
-    ``range.csv`` for these points (``detector``, ``max_distance_m``, ``slope_per_m``, CI)."""
+def realism_gain(paired, path: Path, variants):
+    """CRA's gain per variant: OpenCV + CRA minus OpenCV on the same frames
+    (:func:`mirrorbench.bench.analysis.paired_detectors` rows), with the 95 % Newcombe interval."""
     plt = _plt()
-    fig, ax = plt.subplots(figsize=(7.5, 4.2))
+    t = paired.set_index("variant").reindex([v for v in variants if v in set(paired["variant"])])
+    fig, ax = plt.subplots(figsize=(8.0, 3.8))
+    x = np.arange(len(t))
+    d = t["diff"].to_numpy(float)
+    ax.bar(x, d, color="tab:blue", alpha=0.7, width=0.6)
+    ax.errorbar(x, d, yerr=[d - t["diff_lo"].to_numpy(float), t["diff_hi"].to_numpy(float) - d], fmt="none",
+                ecolor="k", capsize=4, elinewidth=1.0)
+    ax.axhline(0, color="k", lw=0.8)
+    ax.set_xticks(x, list(t.index), rotation=30, ha="right")
+    ax.set_ylabel("CRA gain in detection rate")
+    ax.set_title(f"OpenCV + CRA minus OpenCV on the same frames ({int(t['n'].max())} per variant), "
+                 "95 % Newcombe CI", fontsize=9)
+    ax.grid(alpha=0.3, axis="y")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def range_rate(points, fits, x_col: str, x_label: str, path: Path, levels, paper_m: dict | None = None,
+               title: str = ""):
+    """Detection rate vs distance per detector, every point with its 95 % Wilson interval (the
+    detectors side by side), the fitted logistic curve (dashed) and the limit at each level with its
+    95 % interval (a bar at that level); ``levels``: [(level, column tag)] as in ``range.csv``
+    (tag "" for the columns without a level tag); ``fits``: rows of ``range.csv`` for these points.
+    ``paper_m``: {label: (value_m, plus_minus_m)}: the paper's distances, drawn as a line with a
+    +/- band each. The legend sits outside the axes, to the right."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(10.5, 4.6))
     fit_by = {r["detector"]: r for r in fits.to_dict("records")}
-    for k, (det, g) in enumerate(points.groupby("detector", sort=False)):
-        g = g.sort_values(x_col)
-        x = g[x_col].to_numpy(float)
+    dets = list(dict.fromkeys(points["detector"]))
+    steps = np.diff(np.sort(np.unique(points[x_col].to_numpy(float))))
+    dodge = 0.3 * float(steps.min()) if len(steps) else 0.0
+    paper_colours = ("tab:red", "tab:green", "tab:brown")
+    for j, (label, (v, u)) in enumerate((paper_m or {}).items()):
+        pc = paper_colours[j % len(paper_colours)]
+        ax.axvspan(v - u, v + u, color=pc, alpha=0.10, lw=0, zorder=0)
+        ax.axvline(v, color=pc, lw=1.4, ls="-.", zorder=1, label=f"paper, {label}: {v:g} +/- {u:g} m (band)")
+    markers = ("D", "s", "^", "v")
+    for k, det in enumerate(dets):
+        g = points[points["detector"] == det].sort_values(x_col)
+        x = g[x_col].to_numpy(float) + (k - (len(dets) - 1) / 2) * dodge
         c = COLOURS.get(det)
-        ax.plot(x, g["detection_rate"], "o", ms=4, color=c, label=METHOD_ROWS.get(det, det))
-        ax.fill_between(x, g["rate_ci_lo"], g["rate_ci_hi"], color=c, alpha=0.15, linewidth=0)
+        y = g["detection_rate"].to_numpy(float)
+        ax.errorbar(x, y, yerr=[y - g["rate_ci_lo"].to_numpy(float), g["rate_ci_hi"].to_numpy(float) - y], fmt="o",
+                    ms=3.5, color=c, ecolor=c, elinewidth=0.9, capsize=2, alpha=0.9,
+                    label=f"{METHOD_ROWS.get(det, det)} (95 % Wilson CI)")
         r = fit_by.get(det)
         if r is None:
             continue
         if r["method"] == "logistic":
-            xs = np.linspace(x.min(), x.max(), 300)
-            d50 = r["max_distance_m"] - math.log(1 / level - 1) / r["slope_per_m"]
+            xs = np.linspace(g[x_col].min(), g[x_col].max(), 300)
+            d50 = r["max_distance_m"] - math.log(1 / levels[0][0] - 1) / r["slope_per_m"]
             ax.plot(xs, 1 / (1 + np.exp(r["slope_per_m"] * (xs - d50))), "--", color=c, lw=1.2,
                     label=f"{METHOD_ROWS.get(det, det)}: logistic fit")
-        if r["method"] in ("logistic", "separated"):
-            y = level + (k - 0.5) * 0.04
-            ax.errorbar([r["max_distance_m"]], [y], xerr=[[r["max_distance_m"] - r["max_distance_ci_lo_m"]],
-                                                          [r["max_distance_ci_hi_m"] - r["max_distance_m"]]],
-                        fmt="D", color=c, capsize=4, ms=5,
-                        label=f"limit {r['max_distance_m']:.2f} m [{r['max_distance_ci_lo_m']:.2f}, "
-                              f"{r['max_distance_ci_hi_m']:.2f}]")
-    ax.axhline(level, color="k", lw=0.6, ls=":")
+        for i, (level, tag) in enumerate(levels):
+            col = (lambda b: b) if not tag else (lambda b, t=tag: b.replace("max_distance", f"max_distance_{t}", 1))
+            meth = r["method"] if not tag else r[f"method_{tag}"]
+            if meth not in ("logistic", "separated"):
+                continue
+            dm, lo, hi = r[col("max_distance_m")], r[col("max_distance_ci_lo_m")], r[col("max_distance_ci_hi_m")]
+            yb = level + (k - (len(dets) - 1) / 2) * 0.035
+            ax.errorbar([dm], [yb], xerr=[[dm - lo], [hi - dm]], fmt=markers[i % len(markers)], color=c, mec="k",
+                        mew=0.6, capsize=4, ms=6, zorder=5,
+                        label=f"{METHOD_ROWS.get(det, det)}, rate {level:g}: {dm:.2f} m [{lo:.2f}, {hi:.2f}]")
+    for level, _ in levels:
+        ax.axhline(level, color="k", lw=0.6, ls=":")
     ax.set_xlabel(x_label)
     ax.set_ylabel("detection rate (strict corners)")
-    ax.set_ylim(-0.03, 1.03)
+    ax.set_ylim(-0.03, 1.05)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=7, loc="lower left")
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
     if title:
         ax.set_title(title, fontsize=9)
     return _save(fig, path)
@@ -233,7 +302,9 @@ def paired_rates(table, x_col: str, x_label: str, path: Path, label_a: str, labe
     rows per ``x_col`` x detector): detection rate under both conditions with Wilson intervals, and
     the median corner-RMSE difference (a - b) with its bootstrap interval."""
     plt = _plt()
-    fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(11.0, 4.2))
+    tost = "tost_ci_lo" in table.columns
+    fig, axes = plt.subplots(1, 3 if tost else 2, figsize=(16.0 if tost else 11.0, 4.4))
+    ax0, ax1 = axes[0], axes[-1]
     xs = table[x_col].to_numpy(float)
     span = float(np.ptp(xs)) if len(xs) and np.ptp(xs) > 0 else 1.0
     for k, (det, g) in enumerate(table.groupby("detector", sort=False)):
@@ -244,6 +315,13 @@ def paired_rates(table, x_col: str, x_label: str, path: Path, label_a: str, labe
             ax0.errorbar(x + dx, g[pre], yerr=[g[pre] - g[f"{pre}_lo"], g[f"{pre}_hi"] - g[pre]], fmt=mk,
                          color=c, mfc="none" if pre == "rate_b" else c, capsize=3, ms=5,
                          label=f"{METHOD_ROWS.get(det, det)}, {lab}")
+        if tost:
+            ax = axes[1]
+            ax.errorbar(x, g["diff"], yerr=[g["diff"] - g["diff_lo"], g["diff_hi"] - g["diff"]], fmt="o", color=c,
+                        capsize=3, ms=5, label=f"{METHOD_ROWS.get(det, det)}, 95 % Newcombe")
+            ax.errorbar(x + 0.012 * span, g["diff"], yerr=[g["diff"] - g["tost_ci_lo"], g["tost_ci_hi"] - g["diff"]],
+                        fmt="none", ecolor=c, elinewidth=3.5, alpha=0.45, capsize=0,
+                        label=f"{METHOD_ROWS.get(det, det)}, TOST interval")
         ok = g["err_n"] > 0
         ax1.errorbar(x[ok], g.loc[ok, "err_median_diff"],
                      yerr=[g.loc[ok, "err_median_diff"] - g.loc[ok, "err_diff_lo"],
@@ -253,12 +331,27 @@ def paired_rates(table, x_col: str, x_label: str, path: Path, label_a: str, labe
     ax0.set_ylabel("detection rate (95 % Wilson CI)")
     ax0.set_ylim(-0.03, 1.03)
     ax0.grid(alpha=0.3)
-    ax0.legend(fontsize=7, loc="lower left")
-    ax0.set_title("Detection, paired frames", fontsize=10)
+    below = dict(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.17), ncol=2, frameon=False)
+    ax0.legend(**below)
+    ax0.set_title("Detection rate, paired frames (95 % Wilson CI)", fontsize=9)
+    if tost:
+        ax = axes[1]
+        m = float(table["tost_margin"].iloc[0])
+        ax.axhspan(-m, m, color="tab:green", alpha=0.12, lw=0, label=f"equivalence margin +/-{m:g}")
+        ax.axhline(0, color="k", lw=0.8)
+        ax.set_xlabel(x_label)
+        ax.set_ylabel(f"detection rate, {label_a} minus {label_b}")
+        ax.grid(alpha=0.3)
+        lo = min(-m, float(np.nanmin(table[["diff_lo", "tost_ci_lo"]].to_numpy(float))))
+        hi = max(m, float(np.nanmax(table[["diff_hi", "tost_ci_hi"]].to_numpy(float))))
+        pad = 0.05 * (hi - lo)
+        ax.set_ylim(lo - pad, hi + pad)
+        ax.legend(**below)
+        ax.set_title("Difference of rates; equivalent only where the TOST bar\nlies inside the margin", fontsize=9)
     ax1.axhline(0, color="k", lw=0.8)
     ax1.set_xlabel(x_label)
     ax1.set_ylabel(f"corner RMSE, {label_a} minus {label_b} (px)")
     ax1.grid(alpha=0.3)
-    ax1.legend(fontsize=7)
-    ax1.set_title("Corner error: median paired difference (95 % bootstrap CI)", fontsize=10)
+    ax1.legend(**below)
+    ax1.set_title("Corner RMSE: median paired difference\n(95 % bootstrap CI)", fontsize=9)
     return _save(fig, path)
