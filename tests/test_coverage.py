@@ -237,3 +237,85 @@ def test_rendered_frames_confirm_the_blind_spot(coverage_renderer):
     ys, _ = np.nonzero(ch)
     assert len(ys) > 20 and ch[above].sum() == 0
     assert ys.max() <= np.nanmax(split) + cov.edge_blur_px / 2 + 1  # blur is at render resolution
+
+
+def test_coverage_experiment_frames_sample_the_marker_placement():
+    """reports/coverage/ (issue 21): at the forward check points the marker is foreshortened to
+    cells 2-4 px tall, and on a clean render whether OpenCV decodes it turns on its sub-pixel
+    placement (``test_forward_decoding_turns_on_subpixel_placement``). With no pose jitter every
+    frame of a point was the same pose, so a point's frames all failed together (0 of 2 at all
+    three forward points). The frames must be distinct poses -- Table 1's tripod jitter -- at
+    Table 1's samples per pixel."""
+    from pathlib import Path
+
+    from mirrorbench.bench.experiment import load_experiment, point_scene
+    from mirrorbench.dataset.groundtruth import frame_ground_truth
+    from mirrorbench.dataset.writer import default_frame_poses
+
+    root = Path(__file__).resolve().parents[1] / "experiments"
+    exp, t1 = load_experiment(root / "coverage.toml"), load_experiment(root / "table1.toml")
+    base, t1_scene = exp.base_scene(), t1.base_scene()
+    assert exp.n_spp() >= t1.n_spp()
+    assert exp.n_frames() >= 4
+    assert base.motion.jitter_angle_deg == t1_scene.motion.jitter_angle_deg > 0
+    assert base.motion.jitter_position_m == t1_scene.motion.jitter_position_m > 0
+    n_forward = 0
+    for p in exp.points():
+        sc = point_scene(base, p, exp.source, exp.variants)
+        poses = default_frame_poses(sc, exp.n_frames(), exp.seed)
+        views = {g["view"] for g in frame_ground_truth(sc, *poses[0])
+                 if g["marker"] == "outer" and g["in_view"]}
+        n_forward += views == {"forward"}
+        # the marker's image moves by a fraction of a pixel or more from frame to frame
+        px = [next(g["corners_px"] for g in frame_ground_truth(sc, *T) if g["marker"] == "outer"
+                   and g["view"] == "forward") for T in poses]
+        shifts = [np.abs(a - px[0]).max() for a in px[1:]]
+        assert min(shifts) > 0.05, (p, shifts)
+    assert n_forward == 3
+
+
+@pytest.mark.render
+def test_forward_decoding_turns_on_subpixel_placement():
+    """Why the coverage frames need pose jitter (issue 21): 0.75 m up, 2.5 m ahead, the marker in
+    the forward view is 93 x 26 px (cells 3.7 px tall), black 52 / white 212 / floor 82 in 8-bit
+    sRGB -- legible -- yet OpenCV's candidate quad there puts a corner 4 px off and the code does
+    not decode, at any render noise (two seeds, as at 1024 spp), while 2 cm nearer or farther it
+    decodes. A characterization of OpenCV on this render (if it changes, so do the numbers in
+    experiments/coverage.toml's comment)."""
+    import cv2
+
+    from mirrorbench.bench.runner import make_detector
+    from mirrorbench.config.scene import load_scene
+    from mirrorbench.dataset.groundtruth import frame_ground_truth
+    from mirrorbench.dataset.writer import linear_to_srgb8
+    from mirrorbench.markers import marker_model
+    from mirrorbench.optics import camera_model, camera_mount, mirror_model
+    from mirrorbench.render.renderer import Renderer
+
+    s = load_scene("scenes/table1_open.toml", ["rig.height_m=0.75", "rig.distance_m=2.5"])
+    cam = camera_model(s)
+    det = make_detector("opencv", cam, mirror_model(s).geometry(camera_mount(s)), marker_model(s))
+    T_body_cam = camera_mount(s).T_body_cam
+    w, h = 160, 80
+    r = Renderer(s)
+    try:
+        def decoded(distance, seed):
+            sd = s.with_overrides({"rig.distance_m": distance})
+            T_wb, T_wm = sd.T_world_body(T_body_cam), sd.T_world_marker()
+            g = next(g for g in frame_ground_truth(sd, T_wb, T_wm, cam) if g["marker"] == "outer"
+                     and g["view"] == "forward")
+            assert g["in_view"]
+            extent = np.ptp(g["corners_px"], axis=0)
+            assert extent[0] > 88 and extent[1] / 7 > 3.3  # 89-97 x 24-28 px: not a small marker
+            cx, cy = np.rint(g["corners_px"].mean(axis=0)).astype(int)
+            x0, y0 = cx - w // 2, cy - h // 2
+            rgb = r.render(T_wb, T_wm, spp=64, seed=seed, crop=(x0, y0, w, h))
+            patch = cv2.cvtColor(linear_to_srgb8(rgb), cv2.COLOR_RGB2GRAY)
+            frame = np.full((cam.height, cam.width), int(np.median(patch[:4])), np.uint8)
+            frame[y0:y0 + h, x0:x0 + w] = patch
+            return any(d.view == "forward" and d.id == s.marker.outer_id for d in det.detect(frame))
+
+        assert not decoded(2.50, 1) and not decoded(2.50, 2)
+        assert decoded(2.48, 1) and decoded(2.52, 1)
+    finally:
+        r.close()
