@@ -319,3 +319,27 @@ def test_forward_decoding_turns_on_subpixel_placement():
         assert decoded(2.48, 1) and decoded(2.52, 1)
     finally:
         r.close()
+
+
+def test_coverage_report_gives_the_marker_image_size_and_the_frames_poses():
+    """The cross-check says how big the marker is where a view has it and how many frames decoded
+    it, and whether those frames were distinct poses."""
+    import pandas as pd
+
+    from mirrorbench.bench.reports.coverage import _detection_lines, marker_image_size
+    from mirrorbench.config.scene import load_scene
+
+    s = load_scene("scenes/table1_open.toml")
+    w, h = marker_image_size(s, 0.75, 2.5, "forward")
+    assert w == pytest.approx(93, abs=1) and h == pytest.approx(26, abs=1)
+    assert marker_image_size(s, 0.75, 0.9, "blind") is None
+    assert marker_image_size(s, 0.75, 2.5, "mirror") is None  # not in that view
+    chk = pd.DataFrame([{"height_m": 0.75, "distance_m": 2.5, "gt_views_whole_marker": "forward",
+                         "marker_px": "93 x 26", "cell_px": 26 / 7, "frames_opencv": "3/4"},
+                        {"height_m": 1.5, "distance_m": 1.8, "gt_views_whole_marker": "blind",
+                         "marker_px": "–", "cell_px": math.nan, "frames_opencv": "–"}])
+    still = _detection_lines(chk, {"scene": {"motion": {"jitter_position_m": 0.0, "jitter_angle_deg": 0.0}}})
+    assert "opencv 3 of 4 frames" in still[0] and "93 x 26 px at 0.75 m / 2.5 m" in still[0]
+    assert "cells 3.7-3.7 px" in still[0] and "ONE pose" in still[1]
+    jit = _detection_lines(chk, {"scene": {"motion": {"jitter_position_m": 0.001, "jitter_angle_deg": 0.05}}})
+    assert "its own pose (hover jitter 1 mm / 0.05 deg" in jit[1]
