@@ -5,13 +5,13 @@
 # (default: all, cheapest first; --parallel: four streams side by side). Writes a timing log to
 # reports/regenerate.log.
 # --parallel: the four long runs side by side from the start, each followed by shorter ones
-# (table1, spp_convergence and landing are each most of an hour on 2 cores; realism at 14 frames per point,
-# its power-based sample size in experiments/realism.toml, is about 3.5x its 4-frame run: the critical path).
+# (table1, spp_convergence, realism and landing are each most of an hour on 2 cores; stream_effects
+# follows table1 in its stream because it reuses Table 1's rendered frames from cache/frames).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 if [ "${1:-}" = "--parallel" ]; then
-  streams=("table1 coverage calibration_mismatch" "spp_convergence pose_accuracy"
-           "realism outer_inner" "landing range calibration")
+  streams=("table1 stream_effects coverage calibration_mismatch" "spp_convergence pose_accuracy stream_realism"
+           "realism outer_inner realism_limits" "landing range calibration")
   pids=()
   for s in "${streams[@]}"; do
     # shellcheck disable=SC2086
@@ -22,7 +22,8 @@ if [ "${1:-}" = "--parallel" ]; then
   exit $rc
 fi
 MB=${MB:-.venv/bin/mirrorbench}
-ALL=(coverage pose_accuracy calibration_mismatch table1 outer_inner calibration spp_convergence range realism landing)
+ALL=(stream_realism coverage pose_accuracy calibration_mismatch table1 stream_effects outer_inner calibration
+     spp_convergence range realism realism_limits landing)
 names=("$@"); [ ${#names[@]} -eq 0 ] && names=("${ALL[@]}")
 log=reports/regenerate.log
 echo "# $(date -u +%FT%TZ) code $(git rev-parse --short HEAD)$(git diff --quiet HEAD -- mirrorbench || echo '+dirty')" >> "$log"
@@ -30,6 +31,8 @@ for n in "${names[@]}"; do
   t0=$(date +%s)
   case $n in
     calibration) $MB calibrate report experiments/calibration.toml ;;
+    stream_realism) $MB realism stream scenes/table1_indoor.toml --no-progress ;;
+    realism_limits) $MB realism limits scenes/table1_indoor.toml --no-progress ;;
     landing)     $MB landing experiments/landing.toml --no-progress
                  # flights of other code versions (their ids hash the code) are not in runs.parquet:
                  # the folder keeps exactly the landings of this run

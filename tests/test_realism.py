@@ -63,10 +63,10 @@ def test_realism_experiment_variants_validate_and_apply():
         experiment_from_dict(d)
 
 
-def test_realism_frames_give_80_percent_power_for_a_015_difference():
-    """experiments/realism.toml's frames: the fewest per point whose frames per variant (x the 5
-    distances) reach 80 % power against 0.95 -> 0.80 (two proportions, statsmodels), and the report's
-    sample-size sentence uses the same functions."""
+def test_realism_power_statement_matches_statsmodels():
+    """experiments/realism.toml states its power honestly: the powered n (80 % against 0.95 -> 0.80,
+    two proportions, statsmodels) is 70 frames per variant, i.e. 14 per point over its 5 distances,
+    and its 4 frames per point give 0.33; the report's sample-size sentence uses the same functions."""
     from statsmodels.stats.power import NormalIndPower
     from statsmodels.stats.proportion import proportion_effectsize
 
@@ -76,8 +76,9 @@ def test_realism_frames_give_80_percent_power_for_a_015_difference():
     n_dist = len(exp.sweep_values()["rig.distance_m"])
     n = NormalIndPower().solve_power(proportion_effectsize(0.95, 0.80), power=0.8, alpha=0.05)
     assert 69 < n < 70 and frames_for_power(0.95) == 70
-    assert exp.frames * n_dist >= 70 > (exp.frames - 1) * n_dist
-    assert detectable_power(0.95, exp.frames * n_dist) >= 0.8 > detectable_power(0.95, (exp.frames - 1) * n_dist)
+    assert n_dist == 5 and -(-70 // n_dist) == 14
+    assert detectable_power(0.95, 14 * n_dist) >= 0.8 > detectable_power(0.95, 13 * n_dist)
+    assert exp.frames == 4 and detectable_power(0.95, exp.frames * n_dist) == pytest.approx(0.33, abs=0.01)
     assert detectable_power(0.95, 20) == pytest.approx(0.33, abs=0.01)
     assert detectable_power(0.1, 20) is None
 

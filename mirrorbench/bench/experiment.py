@@ -46,7 +46,8 @@ DETECTORS = ("opencv", "opencv+cra", "opencv+cra_authors", "cra", "gt")
 SOLVERS = ("rpnp", "ippe_square", "sqpnp", "iterative")
 #: Mirror virtual->real conversions (a solver may be written "rpnp@paper"; default householder).
 CONVERSIONS = ("householder", "paper")
-REPORTS = ("detection", "table1", "pose_accuracy", "range", "coverage", "spp_convergence", "realism")
+REPORTS = ("detection", "table1", "pose_accuracy", "range", "coverage", "spp_convergence", "realism",
+           "stream_effects")
 #: Scene overrides of ``mirrorbench run --clean``: every sensor/link/motion effect off (the lens and
 #: the scene stay as configured), i.e. the clean sRGB encoding of the render.
 CLEAN_OVERRIDES = {"sensor.enabled": False, "sensor.blur.enabled": False, "video.codec": "none"}

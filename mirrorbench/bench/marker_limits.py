@@ -333,75 +333,66 @@ def _score_side(run, base, cam, lay, sheets, frame, win, detectors, dname, angle
 
 
 # ----------------------------------------------------------------------------- statistics
-def _logistic_fit(side, found):
-    """(a, b) of P = 1 / (1 + exp(-(a + b log side))) by a binomial GLM, or None when the data
-    do not bracket a crossing (all found, none found, or perfect separation)."""
+RECORD_COLUMNS = ("dictionary", "view_angle_deg", "stage", "side_px", "marker", "frame", "found")
+
+
+def records_frame(run: LimitsRun):
+    import pandas as pd
+
+    return pd.DataFrame(run.records, columns=list(RECORD_COLUMNS))
+
+
+def logistic_limits(side, found, cluster) -> dict:
+    """Binomial GLM ``logit P(found) = a + b log(side)`` (statsmodels) with a cluster-robust
+    covariance (``cluster``: one id per marker, whose frames are not independent); the sides where
+    it crosses 0.5 and 0.9 with 95 % delta-method intervals (on log side). NaN where the data do not
+    bracket a crossing (all found, none found, perfect separation) or the slope is not positive."""
     import warnings
 
     import statsmodels.api as sm
 
+    nan = {k: float("nan") for k in ("side_px_50", "side_px_50_lo", "side_px_50_hi", "side_px_90",
+                                     "side_px_90_lo", "side_px_90_hi")}
     side, found = np.asarray(side, float), np.asarray(found, float)
     if found.min() == found.max():
-        return None
+        return nan
     X = sm.add_constant(np.log(side))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         try:
-            res = sm.GLM(found, X, family=sm.families.Binomial()).fit()
+            res = sm.GLM(found, X, family=sm.families.Binomial()).fit(
+                cov_type="cluster", cov_kwds={"groups": np.asarray(cluster)})
         except Exception:  # noqa: BLE001 - perfect separation and friends
-            return None
+            return nan
     a, b = (float(v) for v in res.params)
-    if not (np.isfinite(a) and np.isfinite(b)) or b <= 0 or abs(b) > 200:
-        return None
-    return a, b
+    cov = np.asarray(res.cov_params())
+    if not (np.isfinite(a) and np.isfinite(b)) or b <= 0 or b > 200 or not np.all(np.isfinite(cov)):
+        return nan
+    out = {}
+    for rate, key in ((0.5, "side_px_50"), (0.9, "side_px_90")):
+        logit = math.log(rate / (1 - rate))
+        t = (logit - a) / b                       # log side at the crossing
+        grad = np.array([-1.0 / b, -(logit - a) / b**2])
+        se = float(math.sqrt(max(grad @ cov @ grad, 0.0)))
+        out[key], out[key + "_lo"], out[key + "_hi"] = math.exp(t), math.exp(t - 1.96 * se), math.exp(t + 1.96 * se)
+    return out
 
 
-def crossing(ab, rate: float) -> float:
-    """Side (px) where the fitted logistic reaches ``rate``."""
-    if ab is None:
-        return float("nan")
-    a, b = ab
-    return float(math.exp((math.log(rate / (1 - rate)) - a) / b))
-
-
-def limits_table(run: LimitsRun, stage: str = "stream", n_boot: int = 400, seed: int = 0) -> list[dict]:
-    """One row per (dictionary, view angle) for ``stage``: side_px_50, side_px_90 with 95 %
-    bootstrap intervals (markers resampled within each side), n marker-frames, n markers."""
-    import pandas as pd
-
-    df = pd.DataFrame(run.records, columns=["dictionary", "view_angle_deg", "stage", "side_px", "marker",
-                                            "frame", "found"])
-    df = df[df.stage == stage]
+def limits_table(records, stage: str = "stream") -> list[dict]:
+    """One row per (dictionary, view angle) for ``stage``: :func:`logistic_limits`, the smallest
+    tested side from which every tested side reaches 0.5 / 0.9, n marker-frames and n markers."""
+    df = records[records.stage == stage]
     rows = []
-    rng = np.random.default_rng(seed)
     for (dname, angle), g in df.groupby(["dictionary", "view_angle_deg"], sort=False):
-        ab = _logistic_fit(g.side_px, g.found)
-        boot50, boot90 = [], []
-        groups = [(s, gg) for s, gg in g.groupby("side_px")]
-        for _ in range(n_boot):
-            parts = []
-            for _, gg in groups:
-                markers = gg.marker.unique()
-                pick = rng.choice(markers, size=len(markers), replace=True)
-                parts.append(pd.concat([gg[gg.marker == m] for m in pick]))
-            bb = pd.concat(parts)
-            fit = _logistic_fit(bb.side_px, bb.found)
-            boot50.append(crossing(fit, 0.5))
-            boot90.append(crossing(fit, 0.9))
-        def ci(v):
-            v = np.asarray(v, float)
-            v = v[np.isfinite(v)]
-            return (float(np.percentile(v, 2.5)), float(np.percentile(v, 97.5))) if v.size >= 0.9 * n_boot else (float("nan"), float("nan"))
-        rate = g.groupby("side_px").found.mean()
-        emp50 = next((float(s) for s, r in rate.items() if r >= 0.5 and all(rate[rate.index >= s] >= 0.5)), float("nan"))
-        emp90 = next((float(s) for s, r in rate.items() if r >= 0.9 and all(rate[rate.index >= s] >= 0.9)), float("nan"))
-        lo50, hi50 = ci(boot50)
-        lo90, hi90 = ci(boot90)
-        rows.append({"dictionary": dname, "view_angle_deg": float(angle), "stage": stage,
-                     "side_px_50": crossing(ab, 0.5), "side_px_50_lo": lo50, "side_px_50_hi": hi50,
-                     "side_px_90": crossing(ab, 0.9), "side_px_90_lo": lo90, "side_px_90_hi": hi90,
-                     "smallest_tested_50": emp50, "smallest_tested_90": emp90,
-                     "n": int(len(g)), "n_markers": int(g.groupby("side_px").marker.nunique().sum())})
+        cluster = g["side_px"].astype(str) + "/" + g["marker"].astype(str)
+        lim = logistic_limits(g["side_px"], g["found"], cluster.factorize()[0])
+        rate = g.groupby("side_px")["found"].mean()
+        def smallest(level):
+            ok = [s for s in rate.index if (rate[rate.index >= s] >= level).all()]
+            return float(min(ok)) if ok else float("nan")
+        rows.append({"dictionary": dname, "view_angle_deg": float(angle), "stage": stage, **lim,
+                     "smallest_tested_50": smallest(0.5), "smallest_tested_90": smallest(0.9),
+                     "n": int(len(g)), "n_markers": int(cluster.nunique())})
     return rows
 
 
@@ -419,14 +410,11 @@ def _csv(rows, columns) -> str:
     return "\n".join([",".join(columns)] + [",".join(fmt(r[c]) for c in columns) for r in rows]) + "\n"
 
 
-def rates_table(run: LimitsRun):
+def rates_table(records):
     """Found rate per (dictionary, angle, stage, side) with its 95 % Wilson interval."""
-    import pandas as pd
     from statsmodels.stats.proportion import proportion_confint
 
-    df = pd.DataFrame(run.records, columns=["dictionary", "view_angle_deg", "stage", "side_px", "marker",
-                                            "frame", "found"])
-    g = df.groupby(["dictionary", "view_angle_deg", "stage", "side_px"], sort=False).found
+    g = records.groupby(["dictionary", "view_angle_deg", "stage", "side_px"], sort=False).found
     out = g.agg(["sum", "count"]).reset_index().rename(columns={"sum": "found", "count": "n"})
     lo, hi = proportion_confint(out.found, out.n, alpha=0.05, method="wilson")
     out["rate"] = out.found / out.n
@@ -434,29 +422,48 @@ def rates_table(run: LimitsRun):
     return out
 
 
-def write_limits_report(out_dir, run: LimitsRun, meta: dict, stages=STAGES, n_boot: int = 400):
-    """``limits.csv`` (the stream stage), ``limits_stages.csv`` (every stage), ``rates.csv``,
-    ``records.csv``, ``limits.png`` and ``README.md`` under ``out_dir``."""
+def write_limits_report(out_dir, run: LimitsRun, meta: dict):
+    """``records.parquet`` (every marker-frame) and ``run.json``, then the report from them
+    (:func:`rebuild`)."""
+    import json
     from pathlib import Path
+
+    from mirrorbench.atomic_io import atomic_write_text
+    from mirrorbench.bench.runner import _atomic_parquet
+    from mirrorbench.dataset.provenance import dataset_code_hash
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    _atomic_parquet(records_frame(run), out / "records.parquet")
+    info = {"kind": "realism_limits", **meta, "dataset_code_hash": dataset_code_hash()[:8], "reuse_stale": False}
+    atomic_write_text(out / "run.json", json.dumps(info, indent=2) + "\n")
+    return rebuild(out)
+
+
+def rebuild(out_dir):
+    """``limits.csv`` (the stream), ``limits_stages.csv`` (every stage), ``rates.csv``, ``limits.png``
+    and ``README.md`` of ``out_dir`` from ``records.parquet`` and ``run.json`` alone."""
+    import json
+    from pathlib import Path
+
+    import pandas as pd
 
     from mirrorbench.atomic_io import atomic_write_text
 
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    by_stage = {s: limits_table(run, s, n_boot=n_boot) for s in stages if any(r[2] == s for r in run.records)}
-    stream = by_stage.get("stream", [])
-    atomic_write_text(out / "limits.csv", _csv(stream, LIMITS_COLUMNS))
+    meta = json.loads((out / "run.json").read_text())
+    records = pd.read_parquet(out / "records.parquet")
+    stages = [s for s in STAGES if s in set(records.stage)]
+    by_stage = {s: limits_table(records, s) for s in stages}
+    final = "stream" if "stream" in by_stage else stages[-1]
+    atomic_write_text(out / "limits.csv", _csv(by_stage[final], LIMITS_COLUMNS))
     all_rows = [r for s in by_stage.values() for r in s]
     atomic_write_text(out / "limits_stages.csv", _csv(all_rows, ("stage",) + LIMITS_COLUMNS))
-    rates = rates_table(run)
+    rates = rates_table(records)
     atomic_write_text(out / "rates.csv", rates.to_csv(index=False, float_format="%.4f"))
-    atomic_write_text(out / "records.csv", _csv([dict(zip(("dictionary", "view_angle_deg", "stage", "side_px",
-                                                              "marker", "frame", "found"), r)) for r in run.records],
-                                                ("dictionary", "view_angle_deg", "stage", "side_px", "marker",
-                                                 "frame", "found")))
     _plot_limits(out / "limits.png", rates, by_stage)
-    atomic_write_text(out / "README.md", _readme(by_stage, rates, meta))
-    return out
+    atomic_write_text(out / "README.md", _readme(by_stage, rates, meta, final))
+    return out / "README.md"
 
 
 def _fmt_lim(r, key):
@@ -470,7 +477,7 @@ def _fmt_side(v) -> str:
     return f"{v:g} px" if np.isfinite(v) else "none tested"
 
 
-def _readme(by_stage, rates, meta) -> str:
+def _readme(by_stage, rates, meta, final="stream") -> str:
     stages = list(by_stage)
     keys = [(r["dictionary"], r["view_angle_deg"]) for r in by_stage[stages[-1]]]
     lines = ["| dictionary | view angle | " + " | ".join(stages) + " |", "|---|---|" + "---|" * len(stages)]
@@ -483,7 +490,7 @@ def _readme(by_stage, rates, meta) -> str:
     table50 = "\n".join(lines)
     lines = ["| dictionary | view angle | side_px_50 | side_px_90 | smallest tested side with rate >= 0.5 / 0.9 | n (marker-frames) | markers |",
              "|---|---|---|---|---|---|---|"]
-    for r in by_stage.get("stream", []):
+    for r in by_stage.get(final, []):
         lines.append(f"| {r['dictionary']} | {r['view_angle_deg']:g} deg | {_fmt_lim(r, 'side_px_50')} | "
                      f"{_fmt_lim(r, 'side_px_90')} | {_fmt_side(r['smallest_tested_50'])} / "
                      f"{_fmt_side(r['smallest_tested_90'])} | "
@@ -498,10 +505,11 @@ with random IDs and sub-pixel phase, face-on and turned about the vertical axis;
 {', '.join(f'{s:g}' for s in meta['sides'])} px. Room {meta['spp']} spp, the grid's window
 {meta['window_spp']} spp; noisy stages {meta['frames']} frames per side (first {meta['warmup']} not
 scored). Detector: `cv2.aruco.ArucoDetector` with default parameters (the nested marker: its outer ID in
-DICT_5X5_50). Side in pixels: the marker's vertical side in the image. Limits from a binomial GLM on
-log(side), 95 % intervals from {meta['n_boot']} bootstrap resamples of the markers.
+DICT_5X5_50). Side in pixels: the marker's vertical side in the image. Limits from a binomial GLM of the
+found rate on log(side) (statsmodels), 95 % delta-method intervals from its cluster-robust covariance
+(clusters: the markers, whose frames are not independent). Rendering code `{meta['dataset_code_hash']}`.
 
-## The stream's limits
+## The {final} stage's limits
 
 {stream_table}
 
@@ -518,8 +526,8 @@ stream's exposure; `optics` + lens/pixel MTF and glare; `sensor` + noise, ADC, d
 
 ![limits](limits.png)
 
-Files: `limits.csv` (the stream), `limits_stages.csv` (every stage), `rates.csv` (rate per side with
-Wilson intervals), `records.csv` (every marker-frame).
+Files: `limits.csv` (the {final} stage), `limits_stages.csv` (every stage), `rates.csv` (rate per side
+with Wilson intervals), `records.parquet` (every marker-frame).
 
 Reproduce: `{meta['command']}`
 """

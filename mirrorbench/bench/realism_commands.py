@@ -8,6 +8,11 @@ import sys
 
 
 def register(subparsers) -> None:
+    from mirrorbench.bench.report import REBUILDERS
+
+    # `mirrorbench report reports/stream_realism` / `reports/realism_limits` rebuild from their tables
+    REBUILDERS["stream_realism"] = _rebuild_stream
+    REBUILDERS["realism_limits"] = _rebuild_limits
     p = subparsers.add_parser("realism", help="measure the simulated stream against the real Tello stream",
                               description="Image-formation checks of a scene's stream against real Tello facts.")
     sub = p.add_subparsers(dest="realism_command", metavar="WHAT")
@@ -52,7 +57,6 @@ def register(subparsers) -> None:
     lim.add_argument("--warmup", type=int, default=2, help="first frames not scored (default 2)")
     lim.add_argument("--spp", type=int, default=64, help="samples per pixel of the room (default 64)")
     lim.add_argument("--window-spp", type=int, default=256, help="samples per pixel of the markers' window (default 256)")
-    lim.add_argument("--bootstrap", type=int, default=400, help="bootstrap resamples for the intervals (default 400)")
     lim.add_argument("--seed", type=int, default=0)
     lim.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="scene override (repeatable)")
     lim.add_argument("--out", default="reports/realism_limits", help="output directory (default reports/realism_limits)")
@@ -75,7 +79,7 @@ def _limits(args) -> int:
         raise InputError(f"realism limits: --sides must be within 4-60 px (the grid's pitch is {ml.PITCH_PX} px), got {list(sides)}")
     if any(not 0 <= a <= 70 for a in angles):
         raise InputError(f"realism limits: --angles must be within 0-70 deg, got {list(angles)}")
-    for flag, v in (("--spp", args.spp), ("--window-spp", args.window_spp), ("--bootstrap", args.bootstrap)):
+    for flag, v in (("--spp", args.spp), ("--window-spp", args.window_spp)):
         if v < 1:
             raise InputError(f"realism limits: {flag} must be >= 1, got {v}")
     for d in args.dictionaries:
@@ -87,13 +91,27 @@ def _limits(args) -> int:
                         window_spp=args.window_spp, seed=args.seed, progress=not args.no_progress)
     cmd = "mirrorbench realism limits " + " ".join(shlex.quote(a) for a in sys.argv[3:])
     meta = {"scene": args.scene, "sides": sorted(sides), "spp": args.spp, "window_spp": args.window_spp,
-            "frames": frames, "warmup": args.warmup, "n_boot": args.bootstrap, "command": cmd.strip()}
-    out = ml.write_limits_report(args.out, run, meta, stages=stages, n_boot=args.bootstrap)
-    for r in ml.limits_table(run, "stream" if "stream" in stages else stages[-1], n_boot=args.bootstrap):
+            "frames": frames, "warmup": args.warmup, "command": cmd.strip()}
+    ml.write_limits_report(args.out, run, meta)
+    out = args.out
+    records = ml.records_frame(run)
+    for r in ml.limits_table(records, "stream" if "stream" in stages else stages[-1]):
         print(f"{r['dictionary']:>14s} {r['view_angle_deg']:4.0f} deg  side_px_50 {ml._fmt_lim(r, 'side_px_50'):>20s}"
               f"  side_px_90 {ml._fmt_lim(r, 'side_px_90'):>20s}  n {r['n']}")
-    print(f"wrote {out}/limits.csv, limits_stages.csv, rates.csv, limits.png, README.md")
+    print(f"wrote {out}/limits.csv, limits_stages.csv, rates.csv, records.parquet, limits.png, README.md")
     return 0
+
+
+def _rebuild_stream(out):
+    from mirrorbench.bench.stream_realism import rebuild
+
+    return rebuild(out)
+
+
+def _rebuild_limits(out):
+    from mirrorbench.bench.marker_limits import rebuild
+
+    return rebuild(out)
 
 
 def _stream(args) -> int:
@@ -121,7 +139,8 @@ def _stream(args) -> int:
                                           f"{sr.stream_scene(scene).video.bitrate_bps / 1e6:g} Mbit/s",
             "spp": args.spp, "window_spp": args.window_spp, "frames": args.frames, "warmup": args.warmup,
             "command": cmd}
-    out = sr.write_outputs(args.out, rows, real, boards, meta)
+    sr.write_outputs(args.out, rows, boards, meta)
+    out = Path(args.out)
     print(sr.format_table(rows, real))
     bad = sr.check_acceptance(rows)
     print("all inside the accepted ranges" if not bad else "outside: " + "; ".join(bad))

@@ -170,8 +170,8 @@ class FrameMemoPool(RendererCache):
     """:class:`~mirrorbench.dataset.sources.RendererCache` whose renderer remembers its last
     ``capacity`` full frames (:class:`FrameMemo`): for experiments with paired reference points."""
 
-    def __init__(self, capacity: int):
-        super().__init__()
+    def __init__(self, capacity: int, frame_store=None):
+        super().__init__(frame_store)
         self.capacity = int(capacity)
         self._memo = None
 

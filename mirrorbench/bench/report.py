@@ -20,7 +20,7 @@ from mirrorbench.bench.results import load_results, point_summary
 from mirrorbench.errors import InputError
 
 #: Report kind -> module in mirrorbench.bench.reports (each has ``write(...) -> README text``).
-KINDS = ("detection", "table1", "pose_accuracy", "range", "coverage", "spp_convergence", "realism")
+KINDS = ("detection", "table1", "pose_accuracy", "range", "coverage", "spp_convergence", "realism", "stream_effects")
 
 #: Folders of a later stage (``run.json`` "kind" -> ``rebuild(out_dir) -> README path``), registered
 #: by that stage (the landing Monte Carlo: :mod:`mirrorbench.flight.commands`), so that

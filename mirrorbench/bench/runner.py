@@ -146,6 +146,9 @@ def dataset_key(scene, frames: int, spp: int, seed: int) -> str:
 #: Moved to :mod:`mirrorbench.dataset.sources` (the distributed path needs them below bench);
 #: the names stay importable from here.
 RendererPool = RendererCache
+#: Linear renders under the cache directory, shared by every point and run that renders the same
+#: frame (:class:`~mirrorbench.dataset.frame_store.LinearFrameStore`).
+FRAME_STORE_DIR = "frames"
 
 
 def point_key(scene, frames: int, spp: int, seed: int, reference: tuple | None = None) -> str:
@@ -380,9 +383,9 @@ def run_experiment(exp: Experiment, out_dir, quick: bool = False, cache_dir=None
         # the reference points reuse their default point's full frames (same poses and seeds)
         from mirrorbench.bench.reference import FrameMemoPool
 
-        pool = FrameMemoPool(frames_n)
+        pool = FrameMemoPool(frames_n, frame_store=cache / FRAME_STORE_DIR)
     else:
-        pool = RendererPool()
+        pool = RendererPool(frame_store=cache / FRAME_STORE_DIR)
     bar = tqdm(total=len(points) * frames_n, unit="frame", desc=exp.name, disable=not progress,
                dynamic_ncols=True, file=sys.stderr, smoothing=0.0)
     for pi, (pt, sc) in enumerate(zip(points, scenes)):
@@ -513,7 +516,7 @@ def _render_distributed(exp, points, scenes, refs, cache: Path, frames_n: int, s
         summary = dist.run_jobs(session, jobs, progress=progress, desc=exp.name, on_done=on_done)
     dist.sweep_stale_temporaries(jobs)
     if not summary.failed:
-        pool = RendererPool()
+        pool = RendererPool(frame_store=cache / FRAME_STORE_DIR)
         try:
             for pi, _, spp_pt in local:
                 evaluate(pi, ensure_dataset(scenes[pi], cache, frames_n, spp_pt, seed, pool, reuse_stale,

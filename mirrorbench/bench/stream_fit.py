@@ -16,8 +16,7 @@ parameter                        fact (median of 4 units)       why this one
                                                                (+ glare): the ISP's toe crushes it
 ===============================  ============================  ==================================
 
-The encoder's flat-area noise is measured in its steady state (after the first GOP); edges and
-levels from the first frames. Each is found by bisection on its bracket (the quantity is monotone in it), measuring the same
+All are measured in the encoder's steady state (after its first GOP). Each is found by bisection on its bracket (the quantity is monotone in it), measuring the same
 renders through the full pipeline as :mod:`mirrorbench.bench.stream_realism` does. Noise
 reduction stays at its default: with the encoder's rate free, the facts cannot tell the two apart.
 """
@@ -28,12 +27,14 @@ import numpy as np
 
 from mirrorbench.bench.stream_realism import measure_stream, read_real_stream
 
-#: (parameter, fact, bracket, quantity rises with the parameter?, (frames, warmup) per measurement:
-#: the encoder's flat-area noise needs its steady state after the first GOP, edges and levels do not)
+#: (parameter, fact, bracket, quantity rises with the parameter?, (frames, warmup) per measurement).
+#: Every quantity is measured in the encoder's steady state, after its first GOP: its P-frames keep
+#: less flat noise and blur edges more than the first frames (edge 2.38 px in the steady state
+#: where the first frames read 2.21 at the same lens blur).
 FIT_PLAN = (
-    ("sensor.mtf.aberration_sigma_um", "edge_10_90_px", (0.0, 2.0), True, (6, 2)),
-    ("video.bitrate_bps", "white_std_dn", (1.0e6, 5.0e6), True, (45, 30)),
-    ("sensor.isp.black_offset", "black_dn", (0.0, 0.04), False, (6, 2)),
+    ("video.bitrate_bps", "white_std_dn", (3.0e6, 5.0e6), True, (45, 30)),
+    ("sensor.mtf.aberration_sigma_um", "edge_10_90_px", (0.0, 1.5), True, (45, 30)),
+    ("sensor.isp.black_offset", "black_dn", (0.0, 0.03), False, (45, 30)),
 )
 
 

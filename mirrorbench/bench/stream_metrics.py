@@ -6,6 +6,10 @@ frames were measured (docs/facts.md, "Facts from real Tello stream frames"):
 - every square: a 7x7 patch at its centre; the white squares' spatial std (DN), the black and
   white squares' mean level (DN).
 
+Interpolating the crossings between whole-pixel samples widens an edge by 0 to ~0.2 px depending
+on its sub-pixel phase (a 2.2 px edge reads 2.2-2.4 px): a bias of the method, shared by the real
+measurement, so simulated and real widths compare like with like.
+
 Frames are uint8 RGB (or grey); measurements are on luma (``cv2.COLOR_RGB2GRAY``, BT.601: the Y
 plane the H.264 stream carries, to rounding). Geometry comes in as the board's inner-corner grid
 projected into the image (pixels, OpenCV centres): exact ground truth for a rendered board, or

@@ -16,7 +16,6 @@ of that render gives the render's own noise floor inside the white squares (repo
 from __future__ import annotations
 
 import csv
-import hashlib
 import json
 import math
 from dataclasses import asdict, dataclass
@@ -25,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from mirrorbench.bench import stream_board as sb
-from mirrorbench.bench.stream_metrics import StreamMeasurement, edge_profile, luma, measure_board
+from mirrorbench.bench.stream_metrics import edge_profile, luma, measure_board
 from mirrorbench.errors import InputError
 
 REAL_STREAM_CSV = Path(__file__).resolve().parents[1] / "data" / "real_tello_stream.csv"
@@ -70,17 +69,6 @@ class BoardRender:
     render_noise_dn: float
 
 
-def _cache_key(scene, distance, spp, window_spp, seed) -> str:
-    from mirrorbench.dataset.provenance import dataset_code_hash
-
-    d = scene.to_dict()
-    for k in ("sensor", "video", "name", "description"):
-        d.pop(k, None)
-    blob = json.dumps([d, float(distance), int(spp), int(window_spp), int(seed), dataset_code_hash()],
-                      sort_keys=True, default=str)
-    return hashlib.sha256(blob.encode()).hexdigest()[:16]
-
-
 def render_board(scene, distance_m: float, spp: int = 64, window_spp: int = 1024, seed: int = 0,
                  cache_dir=None) -> BoardRender:
     """Render the board ``distance_m`` in front of ``scene``'s camera (full frame at ``spp``, the
@@ -101,30 +89,27 @@ def render_board(scene, distance_m: float, spp: int = 64, window_spp: int = 1024
     y1 = int(min(cam.height, math.ceil(c[:, 1].max() + pad)))
     if c.min() < 0 or c[:, 0].max() >= cam.width or c[:, 1].max() >= cam.height:
         raise InputError(f"realism stream: at {distance_m} m the board leaves the frame")
-    path = None
-    if cache_dir is not None:
-        path = Path(cache_dir) / "stream_realism" / f"{_cache_key(scene, distance_m, spp, window_spp, seed)}.npy"
-        if path.exists():
-            linear = np.load(path)
-            return BoardRender(distance_m, linear, geom, _render_noise(encode_srgb8(linear), geom))
+    from mirrorbench.dataset.frame_store import LinearFrameStore
     from mirrorbench.render import Renderer
 
     T_world_body = scene.T_world_body()
     T_world_cam = T_world_body @ scene.T_body_cam()
-    r = Renderer(scene, textured_planes=[sb.board_plane(scene, distance_m, T_world_cam)])
+    plane = sb.board_plane(scene, distance_m, T_world_cam)
+    r = Renderer(scene, textured_planes=[plane])
+    if cache_dir is not None:  # the board is built into the renderer: its texture, size and pose key the frames
+        import hashlib
+
+        board = hashlib.sha256(plane["reflectance"].tobytes() + np.asarray(plane["size_m"], float).tobytes()
+                               + np.asarray(plane["T_world_plane"], float).tobytes()).hexdigest()
+        r = LinearFrameStore(r, Path(cache_dir) / "frames", extra_key=f"board {board}")
     try:
-        linear = r.render(T_world_body, spp=spp, seed=seed)
+        linear = np.array(r.render(T_world_body, spp=spp, seed=seed))
         if window_spp > spp:
             linear[y0:y1, x0:x1] = r.render(T_world_body, spp=window_spp, seed=seed + 1,
                                             crop=(x0, y0, x1 - x0, y1 - y0))
     finally:
         if hasattr(r, "close"):
             r.close()
-    if path is not None:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(".tmp.npy")
-        np.save(tmp, linear)
-        tmp.replace(path)
     return BoardRender(distance_m, linear, geom, _render_noise(encode_srgb8(linear), geom))
 
 
@@ -188,18 +173,65 @@ def format_table(rows: list[dict], real: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def write_outputs(out_dir, rows: list[dict], real: list[dict], boards: list[BoardRender], meta: dict) -> Path:
-    """``stream_realism.csv``, ``edge_profile.png`` and ``README.md`` under ``out_dir`` (each
-    written to a temporary file and moved into place)."""
+def write_outputs(out_dir, rows: list[dict], boards: list[BoardRender], meta: dict) -> Path:
+    """The measurements as tables (``frames.parquet``: every scored frame; ``profiles.parquet``: the
+    mean edge profile per distance; ``crop.parquet``: the crop the figure shows; ``run.json``), then
+    the report from them (:func:`rebuild`)."""
+    import pandas as pd
+
     from mirrorbench.atomic_io import atomic_write_text
+    from mirrorbench.bench.runner import _atomic_parquet
+    from mirrorbench.dataset.provenance import dataset_code_hash
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    per = [{"distance_m": r["distance_m"], "frame": meta["warmup"] + i, **asdict(m), "render_noise_dn": r["render_noise_dn"]}
+           for r in rows for i, m in enumerate(r["per_frame"])]
+    _atomic_parquet(pd.DataFrame(per), out / "frames.parquet")
+    prof = []
+    for r, b in zip(rows, boards):
+        x, p = edge_profile(luma(r["last_frame"]), b.geometry)
+        prof += [{"distance_m": r["distance_m"], "offset_px": float(a), "level": float(v)} for a, v in zip(x, p)]
+    _atomic_parquet(pd.DataFrame(prof), out / "profiles.parquet")
+    img, g = rows[0]["last_frame"], boards[0].geometry.corners
+    u, v = (int(round(x)) for x in g[g.shape[0] // 2, g.shape[1] // 2])
+    h = int(round(1.5 * np.linalg.norm(g[0, 1] - g[0, 0])))
+    crop = img[max(0, v - h):v + h, max(0, u - h):u + h]
+    _atomic_parquet(pd.DataFrame({"row": np.repeat(np.arange(crop.shape[0]), crop.shape[1]),
+                                  "col": np.tile(np.arange(crop.shape[1]), crop.shape[0]),
+                                  "r": crop[..., 0].ravel(), "g": crop[..., 1].ravel(), "b": crop[..., 2].ravel()}),
+                    out / "crop.parquet")
+    info = {"kind": "stream_realism", **meta, "distances_m": [r["distance_m"] for r in rows],
+            "dataset_code_hash": dataset_code_hash()[:8], "reuse_stale": False}
+    atomic_write_text(out / "run.json", json.dumps(info, indent=2) + "\n")
+    return rebuild(out)
+
+
+def rebuild(out_dir) -> Path:
+    """``stream_realism.csv``, ``edge_profile.png`` and ``README.md`` of ``out_dir`` from its tables
+    alone (``mirrorbench report DIR``); returns the README path."""
+    import pandas as pd
+
+    from mirrorbench.atomic_io import atomic_write_text
+
+    out = Path(out_dir)
+    meta = json.loads((out / "run.json").read_text())
+    per = pd.read_parquet(out / "frames.parquet")
+    prof = pd.read_parquet(out / "profiles.parquet")
+    cr = pd.read_parquet(out / "crop.parquet")
+    crop = np.zeros((int(cr["row"].max()) + 1, int(cr["col"].max()) + 1, 3), np.uint8)
+    crop[cr["row"], cr["col"]] = cr[["r", "g", "b"]].to_numpy(np.uint8)
+    real = read_real_stream()
+    rows = []
+    for d, g in per.groupby("distance_m", sort=True):
+        rows.append({"distance_m": float(d), **{q: float(np.median(g[q])) for q in QUANTITIES},
+                     "n_edges": int(np.median(g["n_edges"])), "n_frames": int(len(g)),
+                     "render_noise_dn": float(g["render_noise_dn"].iloc[0])})
     lines = [",".join(COLUMNS)]
     for r in rows:
         lines.append(",".join(f"{r[c]:.4f}" if isinstance(r[c], float) else str(r[c]) for c in COLUMNS))
     atomic_write_text(out / "stream_realism.csv", "\n".join(lines) + "\n")
-    _plot(out / "edge_profile.png", rows, real, boards)
+    _plot(out / "edge_profile.png", rows, real, prof, crop)
     bad = check_acceptance(rows)
     verdict = ("Every quantity is inside its accepted range at every distance." if not bad else
                "Outside the accepted range: " + "; ".join(bad) + ".")
@@ -207,12 +239,12 @@ def write_outputs(out_dir, rows: list[dict], real: list[dict], boards: list[Boar
 
 Scene `{meta['scene']}`, distances {', '.join(f'{r["distance_m"]:.2f}' for r in rows)} m; a face-on
 printed 9x7 inner-corner board (25 mm squares, toner on paper) in the scene's light, the mirror off,
-through the scene's sensor/ISP and video link (`{meta['video']}`). Each distance: one render (full
-frame {meta['spp']} spp, the board's window {meta['window_spp']} spp), {meta['frames']} stream
-frames with fresh noise, the first {meta['warmup']} not scored; each value is the median over the
-{rows[0]['n_frames']} scored frames of the per-frame medians over {rows[0]['n_edges']} edges and
-the squares' 7x7 centre patches. Real values: `mirrorbench/data/real_tello_stream.csv` (four Tello
-units, measured the same way).
+through the scene's sensor/ISP and video link ({meta['video']}). Each distance: one render (full
+frame {meta['spp']} spp, the board's window {meta['window_spp']} spp), {meta['frames']} stream frames
+with fresh noise, the first {meta['warmup']} not scored (the encoder's first GOP); each value is the
+median over the {rows[0]['n_frames']} scored frames of the per-frame medians over {rows[0]['n_edges']}
+edges and the squares' 7x7 centre patches. Real values: `mirrorbench/data/real_tello_stream.csv` (four
+Tello units, measured the same way). Rendering code `{meta['dataset_code_hash']}`.
 
 {format_table(rows, real)}
 
@@ -231,10 +263,10 @@ their widths).
 Reproduce: `{meta['command']}`
 """
     atomic_write_text(out / "README.md", text)
-    return out
+    return out / "README.md"
 
 
-def _plot(path, rows, real, boards) -> None:
+def _plot(path, rows, real, prof, crop) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -244,21 +276,18 @@ def _plot(path, rows, real, boards) -> None:
     from mirrorbench.atomic_io import atomic_write_bytes
 
     fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(10, 4.2), gridspec_kw={"width_ratios": [1, 1.4]})
-    img = rows[0]["last_frame"]
-    g = boards[0].geometry.corners
-    u, v = (int(round(x)) for x in g[g.shape[0] // 2, g.shape[1] // 2])
-    h = int(round(1.5 * np.linalg.norm(g[0, 1] - g[0, 0])))
-    ax0.imshow(img[v - h:v + h, u - h:u + h], interpolation="nearest")
+    ax0.imshow(crop, interpolation="nearest")
     ax0.set_title(f"simulated stream, {rows[0]['distance_m']:.2f} m (crop)")
     ax0.set_xticks([]), ax0.set_yticks([])
-    for r, b in zip(rows, boards):
-        x, p = edge_profile(luma(r["last_frame"]), b.geometry)
-        ax1.plot(x, p, lw=2, label=f"simulated {r['distance_m']:.2f} m: 10-90 % {r['edge_10_90_px']:.2f} px")
+    for r in rows:
+        p = prof[prof["distance_m"] == r["distance_m"]]
+        ax1.plot(p["offset_px"], p["level"], lw=2,
+                 label=f"simulated {r['distance_m']:.2f} m: 10-90 % {r['edge_10_90_px']:.2f} px")
     xs = np.linspace(-6, 6, 400)
     for k, unit in enumerate(real):
         sigma = unit["edge_10_90_px"] / 2.5631  # Gaussian ESF: 10-90 % = 2.563 sigma
         ax1.plot(xs, 0.5 * (1 + erf(xs / (sigma * math.sqrt(2)))), "--", color="grey", lw=1,
-                 label="real units: Gaussian edge of the measured width" if k == 0 else None)
+                 label="real units: Gaussian edges of the measured widths" if k == 0 else None)
     ax1.set_xlim(-5, 5)
     ax1.set_xlabel("offset across the edge (px)")
     ax1.set_ylabel("normalised level (dark 0 -> bright 1)")
@@ -284,11 +313,3 @@ def run_stream_realism(scene, distances=DEFAULT_DISTANCES, frames: int = 60, war
         boards.append(b)
         rows.append(measure_stream(scene, b, frames=frames, warmup=warmup, seed=seed))
     return rows, boards
-
-
-def summary_dict(rows) -> list[dict]:
-    return [{k: v for k, v in r.items() if k not in ("per_frame", "last_frame")} for r in rows]
-
-
-def as_measurement(row) -> StreamMeasurement:
-    return StreamMeasurement(**{k: row[k] for k in asdict(StreamMeasurement(0, 0, 0, 0, 0))})

@@ -73,17 +73,29 @@ class BlurConfig:
 
 
 #: Calibrated on the real Tello stream facts (docs/facts.md, "Facts from real Tello stream
-#: frames"; ``mirrorbench realism stream --fit``): each value below with the fact it was fitted to.
-#: Lens aberration blur, Gaussian sigma on the sensor (um): fitted to the median 10-90 % edge
-#: width of the four units' medians, 2.23 px (2.04, 2.12, 2.30, 2.45).
-FITTED_ABERRATION_SIGMA_UM = 1.0
+#: frames"; ``mirrorbench realism stream scenes/table1_indoor.toml --fit``, its record in
+#: ``reports/stream_realism/fit.json``): each value below with the fact it was fitted to, all measured
+#: in the encoder's steady state (mirrorbench/bench/stream_fit.py).
+#: Lens aberration blur, Gaussian sigma on the sensor (um): fitted to the edge 10-90 % width, median
+#: of the four units' medians 2.21 px (2.04, 2.12, 2.30, 2.45). Diffraction at f/2.2, the native pixel
+#: aperture, the demosaic and the encoder already give 2.29 px without it, so the fit ends at the
+#: bracket's end: 0 (the lens is as sharp as physics lets it be; the real units spread 2.04-2.45).
+FITTED_ABERRATION_SIGMA_UM = 0.0
 #: The ISP's black offset (fraction of full scale subtracted after the sensor's black level:
 #: flare compensation / the tone curve's toe): fitted to the black-square level, 15.5 DN
-#: (14, 17, 16, 15 over the four units).
-FITTED_BLACK_OFFSET = 0.0
-#: Spatial noise reduction strength (range sigma of the bilateral filter, in noise sigmas):
-#: fitted to the 7x7 std inside white squares, 0.49 DN (0.49, 0.49, 0.50, 0.37).
+#: (14, 17, 16, 15 over the four units); without it toner on paper reads 34.6 DN.
+FITTED_BLACK_OFFSET = 0.011953125
+#: Spatial noise reduction strength (range sigma of the bilateral filter, in noise sigmas): not
+#: fitted. With the link's bitrate free (below), the flat-area noise cannot tell noise reduction
+#: from the encoder's quantisation; the bitrate alone matches it, so NR stays off (0).
 FITTED_DENOISE_STRENGTH = 0.0
+#: The link's bitrate: fitted to the 7x7 std inside white squares, 0.49 DN (0.49, 0.49, 0.50, 0.37).
+#: libx264 (veryfast, zerolatency, CBR) quantises most of the sensor's flat-area noise away at
+#: 3 Mbit/s (0.26 DN) and keeps 0.49 DN at 4.97 Mbit/s: near the top of the Tello's ``setbitrate``
+#: range (1-5 Mbit/s; "auto" on a good link). The Tello's own encoder is not x264: this is the x264
+#: rate that passes as much flat noise as the Tello's stream does. The std is not monotone in the
+#: bitrate below 3 Mbit/s (blocking adds texture at 1 Mbit/s): the fit searches 3-5 Mbit/s.
+FITTED_BITRATE_BPS = 4968750.0
 #: Veiling glare: fraction of the light the lens spreads evenly over the frame. ASSUMPTION: 1 %, the
 #: order of ISO 9358 veiling glare indices of small coated multi-element lenses (a fact of lens
 #: design, not of this lens: its glare is not published and the stream facts cannot separate it
@@ -99,7 +111,7 @@ class MtfConfig:
     enabled: bool = spec(True, doc="blur the light by diffraction, aberration and the pixel aperture")
     diffraction: bool = spec(True, doc="Airy OTF at sensor.f_number and sensor.wavelength_m")
     aberration_sigma_um: float = spec(FITTED_ABERRATION_SIGMA_UM, lo=0.0, hi=20.0,
-                                      doc="residual aberration, Gaussian sigma on the sensor (fitted)")
+                                      doc="residual aberration, Gaussian sigma on the sensor (fitted: 0)")
     pixel_fill: float = spec(1.0, lo=0.0, hi=1.0,
                              doc="native pixel aperture side / pitch (microlenses: ~1); 0 = no term")
 
@@ -192,8 +204,8 @@ class VideoConfig:
     """The Tello's video link: H.264 (libx264 via PyAV) or JPEG, or none (lossless)."""
 
     codec: str = spec("none", choices=("none", "h264", "jpeg"))
-    bitrate_bps: float = spec(3.0e6, lo=1e4, hi=1e9,
-                              doc="at 960x720; SDK setbitrate offers 1-5 Mbit/s, 3 is its middle")
+    bitrate_bps: float = spec(FITTED_BITRATE_BPS, lo=1e4, hi=1e9,
+                              doc="at 960x720; SDK setbitrate offers 1-5 Mbit/s (fitted: 4.97)")
     scale_bitrate: bool = spec(True, doc="scale bitrate by frame area / (960*720) (tiny test frames)")
     gop_frames: int = spec(30, lo=1, hi=10000, doc="IDR interval (1 s at 30 fps)")
     fps: int = spec(30, lo=1, hi=240)

@@ -9,8 +9,9 @@ frames form a stateful sequence.
   renderer (clean), or the sensor/ISP + link pipeline and the motion-blur renderer wrapper exactly
   as :func:`mirrorbench.dataset.realistic.render_realistic_dataset` builds them (sequence).
 - :class:`RendererCache`: one live :class:`~mirrorbench.render.renderer.Renderer` per process,
-  reused for every scene with the same :func:`render_signature` (poses, motion and render
-  settings are per-frame inputs, so its kernels compile once).
+  reused for every scene with the same :func:`render_signature` (poses, motion, spp and seed are
+  per-frame inputs and the sensor/ISP and link act after the render, so its kernels compile once),
+  optionally behind a :class:`~mirrorbench.dataset.frame_store.LinearFrameStore`.
 """
 
 from __future__ import annotations
@@ -56,8 +57,11 @@ def render_signature(scene) -> str:
     motion and render settings are per-frame inputs, so sweep points differing only in those share
     one renderer (its kernels compile once)."""
     d = scene.to_dict()
-    for k in ("rig", "motion", "render", "name", "description"):
+    # the sensor/ISP and the video link act after the render; spp and seed are per-frame inputs,
+    # the sampler, integrator and path depth are built into the Mitsuba scene
+    for k in ("rig", "motion", "name", "description", "sensor", "video"):
         d.pop(k, None)
+    d["render"] = {k: v for k, v in d.get("render", {}).items() if k not in ("spp", "seed", "frames", "exr")}
     for k in ("position_m", "yaw_deg", "tilt_deg"):
         d["marker"].pop(k, None)
     return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:16]
@@ -65,10 +69,15 @@ def render_signature(scene) -> str:
 
 class RendererCache:
     """Keeps the last Renderer and reuses it for a render-compatible scene (one live Mitsuba scene
-    per process: building a second one while another lives makes the live one recompile)."""
+    per process: building a second one while another lives makes the live one recompile).
 
-    def __init__(self):
+    ``frame_store``: a directory; the renderer is then wrapped in a
+    :class:`~mirrorbench.dataset.frame_store.LinearFrameStore` there, so scenes that differ only
+    after the render (sensor/ISP, video link) share their frames across points and runs."""
+
+    def __init__(self, frame_store=None):
         self.sig, self.renderer = None, None
+        self.frame_store = frame_store
 
     def get(self, scene):
         sig = render_signature(scene)
@@ -76,7 +85,12 @@ class RendererCache:
             self.close()
             from mirrorbench.render.renderer import Renderer
 
-            self.renderer, self.sig = Renderer(scene), sig
+            r = Renderer(scene)
+            if self.frame_store is not None:
+                from mirrorbench.dataset.frame_store import LinearFrameStore
+
+                r = LinearFrameStore(r, self.frame_store)
+            self.renderer, self.sig = r, sig
         return self.renderer
 
     def close(self):

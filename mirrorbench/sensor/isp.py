@@ -2,12 +2,16 @@
 
 Signal chain (per output pixel and colour channel)::
 
-    linear render L  --vignetting V(u,v)-->  electrons  e = L * V * k_e      (k_e: e- per unit L)
+    linear render L  --vignetting V(u,v)-->  irradiance E = L * V
+    optics           E -> lens and pixel MTF ([sensor.mtf], mtf.py) -> veiling glare ([sensor.flare])
+    electrons        e = E * k_e      (k_e: e- per unit L)
     shot noise       e ~ Poisson(e), then clipped at the full well FW
     read noise       e += N(0, r^2)
     ADC              DN = e * g + black,   g = gain * (2^bits - 1 - black) / FW   [DN/e-]
                      rounded to integers and clipped to [0, 2^bits - 1]
-    ISP              s = (DN - black) / (2^bits - 1 - black)  ->  tone curve  ->  uint8
+    ISP              s = (DN - black) / (2^bits - 1 - black)  ->  demosaic transfer  ->  temporal and
+                     spatial NR  ->  black offset s' = (s - o) / (1 - o)  ->  tone curve  ->
+                     sharpening  ->  uint8                                   ([sensor.isp], denoise.py)
 
 so in DN the noise variance is ``g^2 (mean_e + r^2)`` (+ 1/12 from rounding).
 

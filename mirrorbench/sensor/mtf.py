@@ -14,10 +14,14 @@ image's spectrum here (frequencies ``f`` in cycles per stream pixel, ``rho = |f|
 - the native pixel's aperture, a square of side ``a = fill x native pitch``:
   ``sinc(a f_x) sinc(a f_y)``;
 - bilinear demosaicing of the BGGR mosaic at native pitch, averaged over the sites one stream
-  pixel merges (green: half the sites measured, half the mean of 4 neighbours; red/blue: a quarter
-  measured, a half the mean of 2, a quarter the mean of 4): with ``c_x = cos(2 pi f_x / b)``,
-  ``b`` native pixels per stream pixel (linear),
-  ``G = 1/2 + (c_x + c_y) / 4`` and ``R = B = (1 + (1 + c_x)/2 + (1 + c_y)/2 + (1 + c_x)(1 + c_y)/4) / 4``.
+  pixel merges (green: half the sites measured, half the mean of their 4 neighbours; red/blue: a
+  quarter measured, a quarter the mean of the 2 horizontal, a quarter of the 2 vertical and a
+  quarter of the 4 diagonal neighbours): with ``c_x = cos(2 pi f_x / b)``, ``b`` native pixels per
+  stream pixel (linear), ``G = 1/2 + (c_x + c_y) / 4`` and ``R = B = (1 + c_x)(1 + c_y) / 4``.
+
+Multiplying the spectrum of a box-sampled image by a continuous OTF ignores the image's aliased
+content above Nyquist (the render's box filter leaves some): against the exact convolution of a
+sampled step this errs by up to ~1 % of the step at the edge (tests/test_image_formation.py).
 
 The first three act on light before it becomes charge (:func:`apply_optics`, before the noise);
 demosaicing acts on the noisy raw signal (:func:`apply_demosaic`, after it). Images are float
@@ -64,7 +68,7 @@ def demosaic_otf(fx: np.ndarray, fy: np.ndarray, binning: float) -> tuple[np.nda
     cx = np.cos(2 * np.pi * fx / binning)
     cy = np.cos(2 * np.pi * fy / binning)
     g = 0.5 + (cx + cy) / 4.0
-    rb = (1.0 + (1.0 + cx) / 2.0 + (1.0 + cy) / 2.0 + (1.0 + cx) * (1.0 + cy) / 4.0) / 4.0
+    rb = (1.0 + cx) * (1.0 + cy) / 4.0
     return g, rb
 
 
