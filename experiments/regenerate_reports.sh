@@ -31,7 +31,7 @@ for n in "${names[@]}"; do
   t0=$(date +%s)
   case $n in
     calibration) $MB calibrate report experiments/calibration.toml ;;
-    stream_realism) $MB realism stream scenes/table1_indoor.toml --no-progress ;;
+    stream_realism) $MB realism stream scenes/table1_indoor.toml --fit --no-progress ;;
     realism_limits) $MB realism limits scenes/table1_indoor.toml --no-progress ;;
     landing)     $MB landing experiments/landing.toml --no-progress
                  # flights of other code versions (their ids hash the code) are not in runs.parquet:

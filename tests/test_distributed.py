@@ -282,7 +282,10 @@ def test_run_on_a_cluster_gives_the_same_datasets_and_tables(cluster, tmp_path):
     base = ["run", str(tmp_path / "tiny.toml"), "--no-progress"]
     main_here(*base, "--out", str(tmp_path / "o1"), "--cache", str(tmp_path / "c1"))
     main_here(*base, "--out", str(tmp_path / "o2"), "--cache", str(tmp_path / "c2"), "--scheduler", cluster)
-    c1, c2 = sorted((tmp_path / "c1").iterdir()), sorted((tmp_path / "c2").iterdir())
+    from mirrorbench.bench.runner import FRAME_STORE_DIR
+
+    # the datasets (the local run also keeps its linear renders in the frame store)
+    c1, c2 = ([p for p in sorted((tmp_path / c).iterdir()) if p.name != FRAME_STORE_DIR] for c in ("c1", "c2"))
     assert [p.name for p in c1] == [p.name for p in c2] and len(c1) == 2
     for a, b in zip(c1, c2):
         assert_same_dataset(a, b)

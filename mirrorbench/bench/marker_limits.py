@@ -567,6 +567,7 @@ def _plot_limits(path, rates, by_stage) -> None:
     import matplotlib.pyplot as plt
 
     from mirrorbench.atomic_io import atomic_write_bytes
+    from mirrorbench.bench.plots import ci_err
 
     keys = list(dict.fromkeys(zip(rates.dictionary, rates.view_angle_deg)))
     ncol = min(3, len(keys))
@@ -576,7 +577,7 @@ def _plot_limits(path, rates, by_stage) -> None:
     for ax, key in zip(axes.ravel(), keys):
         sub = rates[(rates.dictionary == key[0]) & (rates.view_angle_deg == key[1])]
         for s, g in sub.groupby("stage", sort=False):
-            ax.errorbar(g.side_px, g.rate, yerr=[g.rate - g.rate_ci_lo, g.rate_ci_hi - g.rate], marker="o", ms=3,
+            ax.errorbar(g.side_px, g.rate, yerr=ci_err(g.rate, g.rate_ci_lo, g.rate_ci_hi), marker="o", ms=3,
                         capsize=2, lw=1.2 if s == "stream" else 0.8, color=colours.get(s), label=s,
                         alpha=1.0 if s == "stream" else 0.75)
         ax.axhline(0.5, color="grey", lw=0.6, ls=":")

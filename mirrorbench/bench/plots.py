@@ -22,6 +22,16 @@ def _plt():
     return plt
 
 
+def ci_err(v, lo, hi, tol: float = 1e-9):
+    """``yerr`` for an interval [lo, hi] around v: the two distances, round-off below ``tol`` clipped
+    to 0 (a Wilson bound of 0.9999999999999999 at k = n); a bound on the wrong side by more raises."""
+    v, lo, hi = (np.asarray(a, dtype=float) for a in (v, lo, hi))
+    err = np.array([v - lo, hi - v])
+    if np.any(err < -tol):
+        raise ValueError("ci_err: an interval does not contain its value")
+    return np.clip(err, 0.0, None)
+
+
 def _save(fig, path: Path) -> Path:
     """Lay out, write ``fig`` to ``path`` (PNG, 120 dpi), close it; returns ``path``."""
     fig.tight_layout()
@@ -74,7 +84,7 @@ def rate_vs(points, x_col: str, x_label: str, path: Path, y: str = "detection_ra
         c = COLOURS.get(det)
         ax.plot(x, v, "-", color=c, lw=1.2, alpha=0.8)
         if has_ci:
-            ax.errorbar(x, v, yerr=[v - g[lo_c].to_numpy(float), g[hi_c].to_numpy(float) - v], fmt="o", ms=5,
+            ax.errorbar(x, v, yerr=ci_err(v, g[lo_c], g[hi_c]), fmt="o", ms=5,
                         color=c, capsize=3, elinewidth=1.0, label=f"{METHOD_ROWS.get(det, det)} (95 % CI)")
         else:
             ax.plot(x, v, "o", ms=5, color=c, label=METHOD_ROWS.get(det, det))
@@ -191,7 +201,7 @@ def realism_rates(long, path: Path, variants, detectors):
             x = g["distance_cm"].to_numpy(float) + (k - (len(detectors) - 1) / 2) * 0.12 * step
             y = g["detection_rate"].to_numpy(float)
             col = COLOURS.get(det)
-            h = ax.errorbar(x, y, yerr=[y - g["rate_ci_lo"].to_numpy(float), g["rate_ci_hi"].to_numpy(float) - y],
+            h = ax.errorbar(x, y, yerr=ci_err(y, g["rate_ci_lo"], g["rate_ci_hi"]),
                             fmt="o-", ms=3.5, lw=1.0, color=col, capsize=2, elinewidth=0.9, zorder=3)
             handles.setdefault(f"{METHOD_ROWS.get(det, det)} (95 % Wilson CI)", h)
         ax.set_title(v, fontsize=9)
@@ -226,7 +236,7 @@ def realism_gain(paired, path: Path, variants):
     x = np.arange(len(t))
     d = t["diff"].to_numpy(float)
     ax.bar(x, d, color="tab:blue", alpha=0.7, width=0.6)
-    ax.errorbar(x, d, yerr=[d - t["diff_lo"].to_numpy(float), t["diff_hi"].to_numpy(float) - d], fmt="none",
+    ax.errorbar(x, d, yerr=ci_err(d, t["diff_lo"], t["diff_hi"]), fmt="none",
                 ecolor="k", capsize=4, elinewidth=1.0)
     ax.axhline(0, color="k", lw=0.8)
     ax.set_xticks(x, list(t.index), rotation=30, ha="right")
@@ -264,7 +274,7 @@ def range_rate(points, fits, x_col: str, x_label: str, path: Path, levels, paper
         x = g[x_col].to_numpy(float) + (k - (len(dets) - 1) / 2) * dodge
         c = COLOURS.get(det)
         y = g["detection_rate"].to_numpy(float)
-        ax.errorbar(x, y, yerr=[y - g["rate_ci_lo"].to_numpy(float), g["rate_ci_hi"].to_numpy(float) - y], fmt="o",
+        ax.errorbar(x, y, yerr=ci_err(y, g["rate_ci_lo"], g["rate_ci_hi"]), fmt="o",
                     ms=3.5, color=c, ecolor=c, elinewidth=0.9, capsize=2, alpha=0.9,
                     label=f"{METHOD_ROWS.get(det, det)} (95 % Wilson CI)")
         r = fit_by.get(det)
@@ -312,20 +322,19 @@ def paired_rates(table, x_col: str, x_label: str, path: Path, label_a: str, labe
         x = g[x_col].to_numpy(float) + (k - 0.5) * 0.03 * span
         c = COLOURS.get(det)
         for dx, pre, mk, lab in ((-0.008 * span, "rate_a", "o", label_a), (0.008 * span, "rate_b", "s", label_b)):
-            ax0.errorbar(x + dx, g[pre], yerr=[g[pre] - g[f"{pre}_lo"], g[f"{pre}_hi"] - g[pre]], fmt=mk,
+            ax0.errorbar(x + dx, g[pre], yerr=ci_err(g[pre], g[f"{pre}_lo"], g[f"{pre}_hi"]), fmt=mk,
                          color=c, mfc="none" if pre == "rate_b" else c, capsize=3, ms=5,
                          label=f"{METHOD_ROWS.get(det, det)}, {lab}")
         if tost:
             ax = axes[1]
-            ax.errorbar(x, g["diff"], yerr=[g["diff"] - g["diff_lo"], g["diff_hi"] - g["diff"]], fmt="o", color=c,
+            ax.errorbar(x, g["diff"], yerr=ci_err(g["diff"], g["diff_lo"], g["diff_hi"]), fmt="o", color=c,
                         capsize=3, ms=5, label=f"{METHOD_ROWS.get(det, det)}, 95 % Newcombe")
-            ax.errorbar(x + 0.012 * span, g["diff"], yerr=[g["diff"] - g["tost_ci_lo"], g["tost_ci_hi"] - g["diff"]],
+            ax.errorbar(x + 0.012 * span, g["diff"], yerr=ci_err(g["diff"], g["tost_ci_lo"], g["tost_ci_hi"]),
                         fmt="none", ecolor=c, elinewidth=3.5, alpha=0.45, capsize=0,
                         label=f"{METHOD_ROWS.get(det, det)}, TOST interval")
         ok = g["err_n"] > 0
         ax1.errorbar(x[ok], g.loc[ok, "err_median_diff"],
-                     yerr=[g.loc[ok, "err_median_diff"] - g.loc[ok, "err_diff_lo"],
-                           g.loc[ok, "err_diff_hi"] - g.loc[ok, "err_median_diff"]],
+                     yerr=ci_err(g.loc[ok, "err_median_diff"], g.loc[ok, "err_diff_lo"], g.loc[ok, "err_diff_hi"]),
                      fmt="o", color=c, capsize=3, label=METHOD_ROWS.get(det, det))
     ax0.set_xlabel(x_label)
     ax0.set_ylabel("detection rate (95 % Wilson CI)")

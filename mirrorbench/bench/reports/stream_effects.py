@@ -101,7 +101,7 @@ def write(info, frames, poses, dets, pts, out: Path) -> str:
 
 
 def _plot(eff, path) -> None:
-    from mirrorbench.bench.plots import _plt, _save
+    from mirrorbench.bench.plots import _plt, _save, ci_err
 
     plt = _plt()
     dets = list(dict.fromkeys(eff["detector"]))
@@ -111,7 +111,7 @@ def _plot(eff, path) -> None:
     for k, det in enumerate(dets):
         sub = eff[eff["detector"] == det].set_index("variant").reindex(variants)
         off = (k - (len(dets) - 1) / 2) * 0.22
-        ax.errorbar(sub["diff"], y + off, xerr=[sub["diff"] - sub["diff_lo"], sub["diff_hi"] - sub["diff"]],
+        ax.errorbar(sub["diff"], y + off, xerr=ci_err(sub["diff"], sub["diff_lo"], sub["diff_hi"]),
                     fmt="o", ms=4, capsize=2, label=METHOD_ROWS.get(det, det))
     ax.axvline(0, color="black", lw=0.8)
     ax.axvspan(-TOST_MARGIN, TOST_MARGIN, color="grey", alpha=0.15, lw=0, label=f"+/- {TOST_MARGIN:g} (TOST margin)")
