@@ -234,3 +234,46 @@ def test_edge_widths_and_patches_on_a_board_of_known_blur_and_noise():
     assert len(bm) == len(wm) == 40  # the board's 10 x 8 squares
     assert np.median(bm) == pytest.approx(20.0, abs=0.5) and np.median(wm) == pytest.approx(150.0, abs=0.5)
     assert np.median(ws) == pytest.approx(1.5, rel=0.1)
+
+
+def test_the_calibrated_pipeline_is_deterministic_in_seed_and_frame():
+    """The whole stream (MTF, glare, noise, demosaic, black offset, H.264) gives the same bytes for
+    the same render, seed and frame order, and other bytes for another seed."""
+    from mirrorbench.config import scene_from_dict
+    from mirrorbench.sensor.pipeline import make_postprocess
+
+    rng = np.random.default_rng(5)
+    img = rng.uniform(0.0, 0.6, (72, 96, 3)).astype(np.float32)
+    over = {"camera": {"scale": 0.1}, "sensor": {"enabled": True}, "video": {"codec": "h264"}}
+
+    def run(seed):
+        pp = make_postprocess(scene_from_dict({**over, "render": {"seed": seed}}))
+        try:
+            return [pp(img, i) for i in range(3)]
+        finally:
+            pp.close()
+
+    a, b, c = run(1), run(1), run(2)
+    assert all(np.array_equal(x, y) for x, y in zip(a, b))
+    assert not np.array_equal(a[2], c[2])
+
+
+def test_the_committed_stream_report_is_inside_the_accepted_ranges_and_current():
+    """reports/stream_realism/: the calibrated stream of scenes/table1_indoor.toml meets the issue's
+    ranges at 0.55 and 0.75 m, and was made by the current rendering/sensor code (a change of that
+    code must regenerate it: `mirrorbench realism stream scenes/table1_indoor.toml`)."""
+    import csv
+    import json
+    from pathlib import Path
+
+    from mirrorbench.bench.stream_realism import ACCEPT
+    from mirrorbench.dataset.provenance import dataset_code_hash
+
+    d = Path(__file__).resolve().parents[1] / "reports" / "stream_realism"
+    info = json.loads((d / "run.json").read_text())
+    assert info["dataset_code_hash"] == dataset_code_hash()[:8], "reports/stream_realism is stale"
+    rows = list(csv.DictReader(open(d / "stream_realism.csv")))
+    assert sorted(float(r["distance_m"]) for r in rows) == [0.55, 0.75]
+    for r in rows:
+        for q, (lo, hi) in ACCEPT.items():
+            assert lo <= float(r[q]) <= hi, (r["distance_m"], q, r[q])
