@@ -87,9 +87,22 @@ def register(subparsers) -> None:
         description="Fly the landings of EXPERIMENT.toml in simulation (paired starts and seeds for every "
                     "controller), then write runs.csv, table2.csv, errors, plots, README.md and, when the "
                     "criteria pass, validated_params.toml. Resumable: finished landings are kept.")
-    q.add_argument("experiment", help="experiment config, e.g. experiments/landing.toml")
+    q.add_argument("experiment", help="experiment config, e.g. experiments/landing.toml; or `fit-dynamics LOG`")
+    q.add_argument("log", nargs="?", metavar="LOG",
+                   help="(fit-dynamics) a logged flight: flight.parquet (fly --sim / --tello), emulator.parquet "
+                        "(tello-sim --log) or a Tello CSV log")
     q.add_argument("--quick", action="store_true", help="the experiment's [quick] settings")
-    q.add_argument("--out", default=None, help="output directory (default reports/<experiment name>/)")
+    q.add_argument("--out", default=None, help="output directory (default reports/<experiment name>/); "
+                                               "fit-dynamics: the TOML file to write (default: stdout)")
+    q.add_argument("--format", default=None, choices=["mirrorbench", "tello-csv"],
+                   help="(fit-dynamics) the log's format (default: mirrorbench for .parquet, else tello-csv)")
+    q.add_argument("--velocity", default="state", choices=["state", "true"],
+                   help="(fit-dynamics) the state's vgx/vgy/vgz (default), or a simulated flight's true velocity")
+    q.add_argument("--column", action="append", default=[], metavar="NAME=HEADER",
+                   help="(fit-dynamics, tello-csv) read column NAME (time_s, time_ms, rc_fb, rc_lr, rc_ud, vgx, vgy, "
+                        "vgz, yaw) from HEADER, e.g. rc_fb=Uz (repeatable)")
+    q.add_argument("--channel", action="append", default=None, choices=["fb", "lr", "ud"],
+                   help="(fit-dynamics) fit only this rc channel (repeatable; default every channel flown)")
     q.add_argument("--no-progress", action="store_true", help="no progress bar")
     q.add_argument("--report-only", action="store_true",
                    help="rewrite the report in --out (default reports/<name>/) from its runs.parquet and run.json; "
@@ -97,8 +110,8 @@ def register(subparsers) -> None:
     q.set_defaults(func=_landing)
 
 
-def _err(msg: str) -> int:
-    print(f"mirrorbench fly: error: {msg}", file=sys.stderr)
+def _err(msg: str, command: str = "fly") -> int:
+    print(f"mirrorbench {command}: error: {msg}", file=sys.stderr)
     return 2
 
 
@@ -204,9 +217,20 @@ def _replay(args) -> int:
     return 0
 
 
+FIT_DYNAMICS = "fit-dynamics"
+
+
 def _landing(args) -> int:
     from mirrorbench.flight.montecarlo import load_experiment, rebuild_report, run_landing_experiment
 
+    if args.experiment == FIT_DYNAMICS:
+        return _fit_dynamics(args)
+    if args.log is not None:
+        return _err(f"unexpected argument {args.log!r} (only `landing fit-dynamics LOG` takes a log)", "landing")
+    for flag, val in (("--format", args.format), ("--column", args.column), ("--channel", args.channel),
+                      ("--velocity", None if args.velocity == "state" else args.velocity)):
+        if val:
+            return _err(f"{flag} is for `landing fit-dynamics LOG`", "landing")
     if args.report_only:
         out = args.out or str(Path("reports") / (load_experiment(args.experiment, quick=args.quick).name
                                                  + ("_quick" if args.quick else "")))
@@ -215,4 +239,39 @@ def _landing(args) -> int:
         return 0
     readme = run_landing_experiment(args.experiment, out=args.out, quick=args.quick, progress=not args.no_progress)
     print(f"mirrorbench landing: report -> {readme}", file=sys.stderr)
+    return 0
+
+
+def _fit_dynamics(args) -> int:
+    """``mirrorbench landing fit-dynamics LOG``: fit rc gain, dead time and time constant per rc
+    channel (:mod:`mirrorbench.flight.rcfit`) and write them as TOML with their source."""
+    from mirrorbench.errors import InputError
+    from mirrorbench.flight.rcfit import fit_document, fit_log, fit_toml, load_rc_log, write_fit
+
+    if not args.log:
+        return _err("`landing fit-dynamics` needs LOG (a flight.parquet, emulator.parquet or Tello CSV log)", "landing")
+    if args.quick or args.report_only:
+        return _err("--quick and --report-only are for the Monte Carlo, not fit-dynamics", "landing")
+    columns = {}
+    for spec_ in args.column:
+        name, sep, header = spec_.partition("=")
+        if not sep or not name.strip() or not header.strip():
+            raise InputError(f"--column {spec_!r}: expected NAME=HEADER, e.g. rc_fb=Uz")
+        columns[name.strip()] = header.strip()
+    if columns and args.format == "mirrorbench":
+        return _err("--column maps the headers of a tello-csv log", "landing")
+    log = load_rc_log(args.log, args.format, velocity=args.velocity, columns=columns)
+    fits, skipped = fit_log(log, args.channel)
+    doc = fit_document(log, fits, skipped)
+    for ch, why in skipped.items():
+        print(f"mirrorbench landing fit-dynamics: {ch}: not fitted: {why}", file=sys.stderr)
+    for ch, f in fits.items():
+        print(f"mirrorbench landing fit-dynamics: {ch}: gain {f.gain_mps:.3f} m/s at rc 100 "
+              f"(rc 40 -> {f.speed_mps(40):.2f} m/s), dead time {f.dead_time_s:.3f} s, tau {f.tau_s:.3f} s; "
+              f"{f.n_samples} samples in {f.n_segments} segments, rmse {f.rmse_mps:.3f} m/s", file=sys.stderr)
+    if args.out:
+        path = write_fit(doc, args.out)
+        print(f"mirrorbench landing fit-dynamics: -> {path}", file=sys.stderr)
+    else:
+        sys.stdout.write(fit_toml(doc))
     return 0
