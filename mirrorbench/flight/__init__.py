@@ -5,6 +5,7 @@ Modules (stage order: flight imports every earlier stage, nothing imports flight
 
 - :mod:`.drone` -- the ``Drone`` protocol (what the strategy calls) and its records (Frame,
   TelloState, Reply); :mod:`.sim` -- ``SimTello``, the lock-step simulated Tello;
+  :mod:`.djitellopy_drone` -- ``DjiTelloPyDrone``, a djitellopy ``Tello`` behind the protocol;
 - :mod:`.dynamics` -- Tello flight model and SDK motion primitives; :mod:`.wind` -- steady + Dryden;
 - :mod:`.camera` -- the camera loop (render + sensor + H.264, or synthetic frames);
 - :mod:`.perception` -- detector + pose + mirror conversion + body frame + levelling;
@@ -22,7 +23,8 @@ from __future__ import annotations
 from mirrorbench.lazy_api import lazy_api
 
 #: The public API: {name: module that defines it}, imported on first use.
-_API = {'FlightParams': 'mirrorbench.flight.params',
+_API = {'DjiTelloPyDrone': 'mirrorbench.flight.djitellopy_drone',
+ 'FlightParams': 'mirrorbench.flight.params',
  'FlightResult': 'mirrorbench.flight.strategy',
  'LandingStrategy': 'mirrorbench.flight.strategy',
  'SimTello': 'mirrorbench.flight.sim',
@@ -31,6 +33,7 @@ _API = {'FlightParams': 'mirrorbench.flight.params',
  'TelloDynamicsParams': 'mirrorbench.flight.dynamics',
  'TelloEmulator': 'mirrorbench.flight.emulator',
  'fit_rc_fopdt': 'mirrorbench.flight.rcfit',
+ 'fly_djitellopy': 'mirrorbench.flight.djitellopy_drone',
  'fly_simulation': 'mirrorbench.flight.simflight',
  'make_controller': 'mirrorbench.flight.controllers',
  'run_landing_experiment': 'mirrorbench.flight.montecarlo'}
