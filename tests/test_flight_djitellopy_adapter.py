@@ -47,9 +47,11 @@ class FakeTello:
         return self._udp
 
     def send_rc_control(self, lr, fb, ud, yaw):
+        assert all(type(v) is int for v in (lr, fb, ud, yaw))  # djitellopy's @enforce_types
         self.rc_sent.append((lr, fb, ud, yaw))
 
     def send_command_with_return(self, command, timeout=RESPONSE_TIMEOUT):
+        assert type(command) is str and type(timeout) is int  # djitellopy's @enforce_types
         self.sent.append(command)
         self.calls.append(("with_return", command, timeout))
         r = self.replies.get(command.split()[0], "ok")
@@ -109,9 +111,10 @@ def test_commands_are_sent_once_with_their_timeouts_and_keep_the_tellos_flags():
         rep = d.connect()
         assert rep.ok and t.calls[0] == "connect"
         rep = d.command("takeoff")
-        assert rep.ok and t.is_flying and ("with_return", "takeoff", 20.0) in t.calls
+        assert rep.ok and t.is_flying and ("with_return", "takeoff", 20) in t.calls
         rep = d.command("forward 40")  # no reply: timed out, NOT re-sent
         assert rep.timed_out and not rep.ok and t.sent.count("forward 40") == 1
+        assert ("with_return", "forward 40", 7) in t.calls  # 5 + 2 x 0.4 m / 0.5 m/s, rounded up
         rep = d.command("go 50 0 0 30")
         assert rep.error and rep.text == "error No valid imu" and t.sent.count("go 50 0 0 30") == 1
         assert d.command("battery?").is_value

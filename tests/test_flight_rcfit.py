@@ -271,3 +271,38 @@ def test_errors_name_the_file_and_the_missing_column(tmp_path, capsys):
     assert "only `landing fit-dynamics LOG` takes a log" in capsys.readouterr().err
     assert main(["landing", "experiments/landing.toml", "--format", "tello-csv"]) == 2
     assert "--format is for `landing fit-dynamics LOG`" in capsys.readouterr().err
+
+
+@pytest.mark.realtime
+def test_fit_of_an_emulator_log(tmp_path):
+    """`tello-sim --log`'s emulator.parquet (a bare SDK peer sends rc steps in wall-clock time over
+    loopback): the rc events and the 10 Hz state strings give the emulator's dynamics back (its
+    defaults: 0.75 m/s at rc 100, tau 0.5 s; the dead time is the rc link delay plus the
+    emulator's physics and state periods, a few tens of ms)."""
+    import time
+
+    from tello_helpers import FAST, RawSdk, emulator
+
+    with emulator(tmp_path, dynamics=FAST) as emu:
+        peer = RawSdk(emu)
+        try:
+            assert peer.ask("command") == "ok"
+            assert peer.ask("takeoff", timeout=10.0) == "ok"
+            for lvl in (80, 0, -80, 0, 60, 0):
+                t_end = time.monotonic() + (2.5 if lvl else 2.0)
+                while time.monotonic() < t_end:
+                    peer.send(f"rc 0 {lvl} 0 0")
+                    time.sleep(0.05)
+            assert peer.ask("land", timeout=10.0) == "ok"
+        finally:
+            peer.close()
+    path = tmp_path / "emu" / "emulator.parquet"
+    out = tmp_path / "fit.toml"
+    assert main(["landing", "fit-dynamics", str(path), "--out", str(out)]) == 0
+    doc = read_fit(out)
+    assert set(doc["fit"]) == {"fb"} and doc["source"]["format"] == "mirrorbench"
+    fb = doc["fit"]["fb"]
+    P = TelloDynamicsParams()
+    assert fb["rc_gain_mps"] == pytest.approx(P.rc_gain_xy_mps, rel=0.10)
+    assert fb["tau_s"] == pytest.approx(P.tau_v_s, rel=0.15)
+    assert 0.0 <= fb["dead_time_s"] < 0.25 and fb["n_segments"] == 3

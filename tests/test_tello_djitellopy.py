@@ -6,7 +6,10 @@ are created and removed by the test)."""
 from __future__ import annotations
 
 import json
+import os
 import subprocess
+import sys
+import sysconfig
 import time
 
 import numpy as np
@@ -65,3 +68,79 @@ def test_stock_djitellopy_session(tmp_path):
     log = pd.read_parquet(tmp_path / "emu" / "emulator.parquet")
     assert log.iloc[-1]["mode"] == "landed"
     assert not (log.event == "reply").loc[log.text.str.startswith("rc ")].any()  # rc never answered
+
+
+def _validated_params(path, controller="cascade"):
+    """A validated parameter file as `mirrorbench landing` writes it (its own writer, this code)."""
+    from mirrorbench.flight.emulator import load_scene_or_default
+    from mirrorbench.flight.params import FlightParams, write_validated_params
+
+    exp = path.parent / "landing.toml"
+    exp.write_text("name = 'test'\n")
+    scene = load_scene_or_default(str(ROOT / "scenes" / "table1_indoor.toml"))
+    write_validated_params(path, FlightParams().with_overrides({"controller.name": controller}), experiment_path=exp,
+                           scene=scene, passed=True, criteria={"success_rate_min": 0.9},
+                           metrics={"n": 10, "success_rate": 1.0})
+    return path
+
+
+@pytest.mark.netns
+def test_stock_djitellopy_tello_flies_our_landing_through_the_adapter(tmp_path):
+    """A djitellopy script's own `Tello()` (stock 2.5.0, its venv, the "laptop" namespace) handed to
+    `fly_djitellopy(DjiTelloPyDrone(tello), ...)`: takeoff from the floor 2.7 m behind the marker,
+    the landing strategy's rc, the final displacement and `land` all reach the emulator (the
+    "drone" namespace) over djitellopy's sockets; it lands on the marker, `land` is the last
+    command the strategy sends, and after it nothing but the script's own `streamoff` arrives."""
+    require_netns()
+    if not DJT_PY.exists():
+        pytest.fail(f"{DJT_PY} missing: run `make djitellopy-venv` (`make test` and `make setup` do)")
+    params = _validated_params(tmp_path / "validated_params.toml")
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    with drone_and_laptop() as (ns_drone, ns_laptop):
+        emu = popen_in(ns_drone, [sys.executable, "-m", "mirrorbench.cli", "tello-sim", "--host", DRONE_IP,
+                                  "--frames", "synthetic", "--scale", "0.5", "--fps", "15", "--start-distance", "2.7",
+                                  "--start-lateral", "0.1", "--log", tmp_path / "emu"],
+                       cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        try:
+            time.sleep(1.5)
+            assert emu.poll() is None, emu.communicate()[1]
+            client = popen_in(ns_laptop, [DJT_PY, ROOT / "tests" / "djitellopy_landing.py", params,
+                                          ROOT / "scenes" / "table1_indoor.toml", tmp_path / "flight",
+                                          sysconfig.get_paths()["purelib"]],
+                              cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+            try:
+                out, err = client.communicate(timeout=150)
+            finally:
+                stop(client, timeout=5)
+        finally:
+            rc = stop(emu)
+            emu_err = emu.stderr.read() if emu.stderr else ""
+    lines = [ln for ln in out.splitlines() if ln.startswith("{")]
+    assert lines, f"no result from the script\n{err[-3000:]}\n{emu_err[-2000:]}"
+    res = json.loads(lines[-1])
+    print("djitellopy landing:", {k: res.get(k) for k in ("landed", "end_reason", "duration_s", "adapter")})
+    assert "error" not in res, f"{res}\n{err[-3000:]}"
+    assert ".venv-djitellopy" in res["djitellopy"]  # the stock package of its own venv
+    assert res["landed"] and res["end_reason"] == "nominal" and res["exit_code"] == 0 and res["validated"], res
+    assert not res["is_flying_after"]  # the Tello object's flag follows the adapter's land
+    assert res["adapter"]["frames"] > 50 and res["adapter"]["states"] > 50 and res["adapter"]["timeouts"] == 0
+    assert rc == 0, emu_err[-2000:]
+    import pandas as pd
+
+    log = pd.read_parquet(tmp_path / "emu" / "emulator.parquet")
+    cmds = log.loc[log.event == "cmd", "text"].tolist()
+    assert cmds[:3] == ["command", "streamon", "takeoff"], cmds[:5]
+    assert "land" in cmds and cmds.count("takeoff") == 1 and cmds.count("land") == 1
+    i_land = log.index[(log.event == "cmd") & (log.text == "land")][0]
+    after = log.loc[i_land + 1:]
+    assert set(after.loc[after.event == "cmd", "text"]) <= {"streamoff"}  # the script's end(), nothing else
+    assert not (after.event == "rc").any()
+    before = log.loc[:i_land]
+    assert (before.event == "rc").sum() > 50  # the strategy's rc reached the drone
+    assert any(t.startswith(("forward", "go ", "back", "left", "right")) for t in cmds)  # the final displacement
+    assert "land -> ok" in set(log.loc[log.event == "reply", "text"])
+    last = log.iloc[-1]
+    assert last["mode"] == "landed"
+    assert float(np.hypot(last["true_x_m"], last["true_y_m"])) < 0.15 and abs(last["true_z_m"]) < 0.1
+    flight = pd.read_parquet(tmp_path / "flight" / "flight.parquet")
+    assert {"approach_forward", "approach_top", "descend"} <= set(flight.phase)

@@ -28,6 +28,7 @@ one landing with a validated parameter file, through the same gate as ``fly --te
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from pathlib import Path
@@ -240,7 +241,8 @@ class DjiTelloPyDrone:
 
     def command(self, text: str, timeout_s: float | None = None) -> Reply:
         """Send one SDK command once and wait for its reply (``timeout_s`` None: the command's
-        default). Validated first: a command the SDK would reject is not sent."""
+        default; rounded up to whole seconds, djitellopy's type checks take ints only). Validated
+        first: a command the SDK would reject is not sent."""
         try:
             cmd = sdk.parse_command(text)
         except sdk.CommandError as e:
@@ -263,7 +265,8 @@ class DjiTelloPyDrone:
         self._flush_replies()
         t0 = self.now()
         self._record("cmd", cmd.text)
-        resp = str(self.tello.send_command_with_return(cmd.text, timeout=t))
+        # djitellopy's @enforce_types takes whole seconds only: round the timeout up
+        resp = str(self.tello.send_command_with_return(cmd.text, timeout=max(1, math.ceil(t))))
         lat = self.now() - t0
         if resp.startswith(TIMEOUT_PREFIX):
             self.stats["timeouts"] += 1
