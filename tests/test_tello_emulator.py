@@ -33,8 +33,8 @@ def test_cli_answers_command_within_2s_of_launch_before_the_renderer_is_warm(tmp
 
     cp, sp, vp = free_udp_ports(3)
     exe = ROOT / ".venv" / "bin" / "mirrorbench"
-    exe = str(exe) if exe.exists() else sys.executable
-    argv = [exe, "tello-sim", "--host", LOOPBACK, "--cmd-port", cp, "--state-port", sp,
+    exe = [str(exe)] if exe.exists() else [sys.executable, "-m", "mirrorbench.cli"]  # a worktree has no .venv
+    argv = [*exe, "tello-sim", "--host", LOOPBACK, "--cmd-port", cp, "--state-port", sp,
             "--video-port", vp, "--frames", "render", "--scale", "0.1", "--spp", "1", "--fps", "10",
             "--log", tmp_path / "log"]
     t0 = time.monotonic()
