@@ -15,7 +15,8 @@ import pytest
 from mirrorbench.cli import main
 from mirrorbench.flight.dynamics import TelloDynamics, TelloDynamicsParams
 from mirrorbench.flight.log import FlightLog
-from mirrorbench.flight.rcfit import fit_rc_fopdt, sha256_file
+from mirrorbench.flight.rcfit import fit_rc_fopdt
+from mirrorbench.flight.rclog import sha256_file
 
 #: An identification session as flight-design.md 2.6 plans it: fb steps of +-20/40/60, 3 s each,
 #: 3 s of rc 0 between them, twice.

@@ -14,8 +14,8 @@ Modules (stage order: flight imports every earlier stage, nothing imports flight
 - :mod:`.log` -- flight.parquet, summary.json, the Figure-12 plot; :mod:`.replay` -- ``fly replay``;
 - :mod:`.params` -- FlightParams and the signed validated-parameters file (the real-flight gate);
 - :mod:`.simflight` -- one simulated landing end to end; :mod:`.montecarlo` / :mod:`.report` --
-  ``mirrorbench landing``; :mod:`.rcfit` -- the rc response (gain, dead time, time constant) fitted
-  to a logged flight, ``mirrorbench landing fit-dynamics``; :mod:`.commands` -- the CLI.
+  ``mirrorbench landing``; :mod:`.rcfit` / :mod:`.rclog` -- the rc response (gain, dead time, time
+  constant) fitted to a logged flight, ``mirrorbench landing fit-dynamics``; :mod:`.commands` -- the CLI.
 """
 
 from __future__ import annotations

@@ -86,7 +86,9 @@ def register(subparsers) -> None:
         "landing", help="the landing Monte Carlo: both controllers, Table 2, Figure 13, validated parameters",
         description="Fly the landings of EXPERIMENT.toml in simulation (paired starts and seeds for every "
                     "controller), then write runs.csv, table2.csv, errors, plots, README.md and, when the "
-                    "criteria pass, validated_params.toml. Resumable: finished landings are kept.")
+                    "criteria pass, validated_params.toml. Resumable: finished landings are kept. "
+                    "`landing fit-dynamics LOG` instead fits the rc response (gain, dead time, time constant "
+                    "per rc channel) to a logged flight and writes it as TOML.")
     q.add_argument("experiment", help="experiment config, e.g. experiments/landing.toml; or `fit-dynamics LOG`")
     q.add_argument("log", nargs="?", metavar="LOG",
                    help="(fit-dynamics) a logged flight: flight.parquet (fly --sim / --tello), emulator.parquet "
@@ -244,9 +246,10 @@ def _landing(args) -> int:
 
 def _fit_dynamics(args) -> int:
     """``mirrorbench landing fit-dynamics LOG``: fit rc gain, dead time and time constant per rc
-    channel (:mod:`mirrorbench.flight.rcfit`) and write them as TOML with their source."""
+    channel (:mod:`mirrorbench.flight.rcfit`, logs :mod:`mirrorbench.flight.rclog`) and write them
+    as TOML with their source."""
     from mirrorbench.errors import InputError
-    from mirrorbench.flight.rcfit import fit_document, fit_log, fit_toml, load_rc_log, write_fit
+    from mirrorbench.flight.rclog import fit_document, fit_log, fit_toml, load_rc_log, write_fit
 
     if not args.log:
         return _err("`landing fit-dynamics` needs LOG (a flight.parquet, emulator.parquet or Tello CSV log)", "landing")
