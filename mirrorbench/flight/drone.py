@@ -122,13 +122,15 @@ class TelloState:
 @dataclass(frozen=True)
 class Reply:
     """The answer to one SDK command. ``ok`` is True only for the text ``ok`` (or a query's
-    value, see ``is_value``); ``timed_out``: no reply within the timeout (``text`` is '')."""
+    value, see ``is_value``); ``timed_out``: no reply within the timeout (``text`` is '');
+    ``superseded``: another command went out before the reply came (also ``timed_out``)."""
 
     command: str
     text: str
     latency_s: float
     timed_out: bool = False
     is_value: bool = False
+    superseded: bool = False
 
     @property
     def ok(self) -> bool:
@@ -138,6 +140,32 @@ class Reply:
     def error(self) -> bool:
         """A reply came and it is not ``ok`` (``error ...``, ``out of range``, ...)."""
         return not self.timed_out and not self.ok
+
+
+class PendingReply:
+    """A command in flight: :meth:`poll` returns its :class:`Reply` once answered, timed out or
+    superseded (a later command was sent before its reply came: the reply can no longer be told
+    apart, so it counts as lost), else None. ``wait_s``: how long :meth:`poll` may wait for it.
+
+    ``PendingReply.answered(reply)`` wraps the reply of a drone whose commands block."""
+
+    def __init__(self, command: str, poll=None, reply: Reply | None = None):
+        self.command = command
+        self._poll = poll
+        self._reply = reply
+
+    @classmethod
+    def answered(cls, reply: Reply) -> "PendingReply":
+        return cls(reply.command, reply=reply)
+
+    @property
+    def done(self) -> bool:
+        return self._reply is not None
+
+    def poll(self, wait_s: float = 0.0) -> Reply | None:
+        if self._reply is None and self._poll is not None:
+            self._reply = self._poll(wait_s)
+        return self._reply
 
 
 @runtime_checkable
@@ -153,6 +181,12 @@ class Drone(Protocol):
     - :meth:`command`: send an SDK command and wait for its reply (``timeout_s`` None: the
       command's default, :func:`default_timeout_s`). Never re-sends.
     - :meth:`close`: release sockets / renderers (does NOT land; the strategy lands first).
+
+    Optional: ``begin_command(text, timeout_s) -> PendingReply`` sends a command without waiting
+    for its reply (a real link, :class:`~mirrorbench.flight.tello_client.TelloClient`); the
+    strategy then polls the reply once per tick, so no reply ever holds the control loop. A drone
+    without it (the lock-step simulation, whose commands take no wall time) is asked with
+    :meth:`command`.
     """
 
     def connect(self) -> Reply: ...

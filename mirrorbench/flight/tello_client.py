@@ -4,20 +4,30 @@ Three receive paths, each its own daemon thread, and one command channel:
 
 - **commands** go out from an ephemeral local port (the Tello answers to the sender's port, as
   the SDK's own ``Tello3.py`` sample relies on), so nothing binds 8889 and the client can share a
-  host with an emulator. Before each command the reply queue is flushed, so a late reply is never
-  taken for the next command; replies are accepted only from the drone's address. Commands that
-  move the drone are never re-sent after a lost reply (a lost ``forward 40`` reply must not
-  become a second 40 cm move); retry-safe ones (``command``, ``streamon``, queries ...) are
-  re-sent at most ``retries`` times, and only on a timeout.
+  host with an emulator. The channel never blocks: :meth:`TelloLink.begin` sends and returns the
+  command in flight, whose reply a reader thread fills in and :meth:`TelloLink.poll` hands out
+  (waiting at most what the caller allows); the blocking :meth:`TelloLink.command` is ``begin`` +
+  ``poll``. One command is in flight at a time: a reply that arrives while none is (a late one)
+  is logged as stale and never taken for the next command, and a command sent before the
+  previous one's reply came *supersedes* it (the SDK's replies carry no id, so that reply can
+  no longer be told apart: the earlier command counts as unanswered). Replies are accepted only
+  from the drone's address. Commands that move the drone are never re-sent after a lost reply
+  (a lost ``forward 40`` reply must not become a second 40 cm move); retry-safe ones
+  (``command``, ``streamon``, queries ...) are re-sent at most ``retries`` times, and only on a
+  timeout.
 - **state** datagrams on ``state_port`` are parsed with djitellopy's typing
   (:func:`~mirrorbench.flight.sdk.parse_state`) and stamped with ``time.monotonic()``.
 - **video** datagrams on ``video_port`` are reassembled into access units and decoded with
   PyAV; only the newest decoded frame is kept (a slow consumer gets fresh frames, not a backlog),
   with its index and reception time.
-- **keepalive**: while airborne the last ``rc`` is re-sent every ``rc_keepalive_s`` when the
-  application has sent none (the drone lands by itself after 15 s without a command); once the
-  application has been silent for ``rc_stall_s`` the keepalive sends ``rc 0 0 0 0`` instead, so a
-  stalled control loop leaves the drone hovering, not drifting on its last stick.
+- **keepalive**: the last ``rc`` is re-sent every ``rc_keepalive_s`` when the application has
+  sent none (the drone lands by itself after 15 s without a command); once the application has
+  been silent for ``rc_stall_s`` the keepalive sends ``rc 0 0 0 0`` instead, so a stalled control
+  loop leaves the drone hovering, not drifting on its last stick; and once it has been silent for
+  ``keepalive_max_silence_s`` (3 s, well under the 15 s) the keepalive stops, so the Tello's own
+  no-command auto-land takes over from a control loop that hangs. It sends nothing while a reply
+  is awaited, and nothing ever again after ``land`` or ``emergency`` (from then on only the
+  application's own commands go out).
 
 Times are ``time.monotonic()`` seconds. Ports and the bind address are configurable, so tests
 run the client against the emulator on loopback without root.
@@ -51,13 +61,15 @@ class ClientStats:
     video_datagrams: int = 0
     video_frames: int = 0
     video_decode_errors: int = 0
+    superseded: int = 0
     first_state_s: float | None = None
     first_frame_s: float | None = None
 
 
 @dataclass(frozen=True)
 class RawReply:
-    """One command exchange: ``text`` ('' when it timed out), ``latency_s`` send -> reply."""
+    """One command exchange: ``text`` ('' when it timed out), ``latency_s`` send -> reply;
+    ``superseded``: another command was sent before its reply came (counted as timed out)."""
 
     command: str
     text: str
@@ -65,6 +77,17 @@ class RawReply:
     timed_out: bool
     latency_s: float
     attempts: int = 1
+    superseded: bool = False
+
+
+class InFlight:
+    """A command sent on a :class:`TelloLink`: its parsed command, send time, reply deadline,
+    attempt number, and ``result`` (the :class:`RawReply`) once answered / timed out / superseded."""
+
+    __slots__ = ("cmd", "t_sent", "deadline", "attempt", "result")
+
+    def __init__(self, cmd, t_sent: float, deadline: float, attempt: int = 1, result: RawReply | None = None):
+        self.cmd, self.t_sent, self.deadline, self.attempt, self.result = cmd, t_sent, deadline, attempt, result
 
 
 @dataclass(frozen=True)
@@ -85,6 +108,11 @@ class _Latest:
     serial: int = 0
 
 
+#: After this long without an rc or command from the application the keepalive stops, so the
+#: Tello's own 15 s no-command auto-land (SDK 3.0 guide, "Safety Function") takes over.
+KEEPALIVE_MAX_SILENCE_S = 3.0
+
+
 def _udp(bind_ip: str, port: int, rcvbuf: int | None = None) -> socket.socket:
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     if rcvbuf:
@@ -102,21 +130,25 @@ class TelloLink:
     cmd_port, state_port, video_port : the drone's command port and our state/video ports.
     local_ip : the address our sockets bind to ("0.0.0.0": every interface).
     retries : extra sends of a retry-safe command after a timeout (motion commands: never).
+    rc_keepalive_s, rc_stall_s, keepalive_max_silence_s : the keepalive (module docstring).
     """
 
     def __init__(self, host: str = sdk.TELLO_HOST, cmd_port: int = sdk.CMD_PORT,
                  state_port: int = sdk.STATE_PORT, video_port: int = sdk.VIDEO_PORT,
                  local_ip: str = "0.0.0.0", retries: int = 2, reply_timeout_s: float = 7.0,
-                 rc_keepalive_s: float = 0.5, rc_stall_s: float = 1.0, clock=time.monotonic):
+                 rc_keepalive_s: float = 0.5, rc_stall_s: float = 1.0, clock=time.monotonic,
+                 keepalive_max_silence_s: float = KEEPALIVE_MAX_SILENCE_S):
         self.host, self.cmd_port = host, int(cmd_port)
         self.state_port, self.video_port = int(state_port), int(video_port)
         self.local_ip, self.retries = local_ip, int(retries)
         self.reply_timeout_s = float(reply_timeout_s)
         self.rc_keepalive_s, self.rc_stall_s = float(rc_keepalive_s), float(rc_stall_s)
+        self.keepalive_max_silence_s = float(keepalive_max_silence_s)
         self.clock = clock
         self.stats = ClientStats()
         self.log: list[dict] = []  # every exchange: {t_s, event, text, ...}
-        self._cmd_lock = threading.Lock()
+        self._chan = threading.Condition(threading.RLock())  # the command in flight, its reply
+        self._inflight: InFlight | None = None
         self._log_lock = threading.Lock()
         self._state = _Latest()
         self._frame = _Latest()
@@ -125,7 +157,9 @@ class TelloLink:
         self._cmd_sock = self._state_sock = self._video_sock = None
         self._last_rc: tuple[int, int, int, int] = (0, 0, 0, 0)
         self._last_app_rc_t = -np.inf
+        self._last_app_t = -np.inf  # the application's last rc or command
         self._last_sent_t = -np.inf
+        self._keepalive_quiet = False
         self.keepalive_enabled = False
         self._t_open = None
 
@@ -145,8 +179,8 @@ class TelloLink:
         for s in (self._cmd_sock, self._state_sock, self._video_sock):
             s.settimeout(0.2)
         self._t_open = self.clock()
-        for target, name in ((self._state_loop, "tello-state"), (self._video_loop, "tello-video"),
-                             (self._keepalive_loop, "tello-keepalive")):
+        for target, name in ((self._reply_loop, "tello-replies"), (self._state_loop, "tello-state"),
+                             (self._video_loop, "tello-video"), (self._keepalive_loop, "tello-keepalive")):
             t = threading.Thread(target=target, name=name, daemon=True)
             t.start()
             self._threads.append(t)
@@ -167,73 +201,116 @@ class TelloLink:
             self.log.append({"t": self.clock(), "event": event, "text": text, **kw})
 
     # ------------------------------------------------------------------ commands
-    def _flush_replies(self) -> None:
+    def _reply_loop(self) -> None:
+        """Fill in the reply of the command in flight; anything else is a stale (late) reply."""
         s = self._cmd_sock
-        s.setblocking(False)
-        try:
-            while True:
-                try:
-                    data, addr = s.recvfrom(2048)
-                except (BlockingIOError, InterruptedError):
-                    break
-                self.stats.stale_replies_flushed += 1
-                self._record("stale_reply", data.decode("utf-8", "replace").strip(), source=addr[0])
-        finally:
-            s.settimeout(0.2)
+        while not self._stop.is_set():
+            try:
+                data, addr = s.recvfrom(2048)
+            except (TimeoutError, socket.timeout):
+                continue
+            except OSError:
+                return
+            text, t = data.decode("utf-8", "replace").strip(), self.clock()
+            if addr[0] != self.host:
+                self._record("foreign_reply", text, source=addr[0])
+                continue
+            with self._chan:
+                o = self._inflight
+                if o is not None and o.result is None and t >= o.deadline:
+                    self._time_out(o, t)
+                if o is not None and o.result is None:
+                    lat = t - o.t_sent
+                    o.result = RawReply(o.cmd.text, text, sdk.reply_is_ok(text), False, lat, o.attempt)
+                    self._inflight = None
+                    self.stats.replies += 1
+                    self._record("reply", text, command=o.cmd.text, latency_s=lat)
+                else:
+                    self.stats.stale_replies_flushed += 1
+                    self._record("stale_reply", text, source=addr[0])
+                self._chan.notify_all()
+
+    def _time_out(self, o: InFlight, t: float) -> None:
+        o.result = RawReply(o.cmd.text, "", False, True, t - o.t_sent, o.attempt)
+        if self._inflight is o:
+            self._inflight = None
+        self.stats.timeouts += 1
+        self._record("timeout", o.cmd.text, latency_s=t - o.t_sent)
 
     def _send(self, text: str) -> None:
         self._cmd_sock.sendto(text.encode("utf-8"), (self.host, self.cmd_port))
         self._last_sent_t = self.clock()
 
-    def command(self, text: str, timeout_s: float | None = None) -> RawReply:
-        """Send one command and wait for its reply (``timeout_s``, default ``reply_timeout_s``).
-
-        Validated first (:func:`sdk.parse_command`): a command the SDK would reject is refused
-        here with :class:`~mirrorbench.flight.sdk.CommandError`, nothing is sent. A command with no
-        reply (``rc``, ``emergency``) returns at once. Only retry-safe commands are re-sent, only
-        after a timeout, at most ``retries`` times."""
+    def begin(self, text: str, timeout_s: float | None = None, attempt: int = 1) -> InFlight:
+        """Send one command now and return it in flight (never waits). Validated first
+        (:func:`sdk.parse_command`): a command the SDK would reject raises
+        :class:`~mirrorbench.flight.sdk.CommandError`, nothing is sent. A command without a reply
+        (``rc``, ``emergency``) comes back answered. A command still awaiting its reply is
+        superseded (see the module docstring). ``land`` and ``emergency`` end the keepalive."""
         cmd = sdk.parse_command(text)
+        timeout_s = self.reply_timeout_s if timeout_s is None else float(timeout_s)
         if cmd.name == "rc":
             self.rc(*cmd.args)
-            return RawReply(cmd.text, "", True, False, 0.0)
-        timeout_s = self.reply_timeout_s if timeout_s is None else float(timeout_s)
-        attempts = 1 + (self.retries if cmd.retry_safe else 0)
-        with self._cmd_lock:
-            for attempt in range(1, attempts + 1):
-                self._flush_replies()
-                t0 = self.clock()
-                self._send(cmd.text)
-                self.stats.commands += 1
-                self._record("cmd", cmd.text, attempt=attempt)
-                if not cmd.replies:
-                    return RawReply(cmd.text, "", True, False, 0.0, attempt)
-                text = self._await_reply(t0 + timeout_s)
-                lat = self.clock() - t0
-                if text is not None:
-                    self.stats.replies += 1
-                    self._record("reply", text, command=cmd.text, latency_s=lat)
-                    return RawReply(cmd.text, text, sdk.reply_is_ok(text), False, lat, attempt)
-                self.stats.timeouts += 1
-                self._record("timeout", cmd.text, latency_s=lat)
-                if attempt < attempts:
-                    self.stats.retries += 1
-            return RawReply(cmd.text, "", False, True, lat, attempts)
+            t = self.clock()
+            return InFlight(cmd, t, t, attempt, RawReply(cmd.text, "", True, False, 0.0, attempt))
+        with self._chan:
+            t0 = self.clock()
+            o = self._inflight
+            if o is not None and o.result is None:
+                o.result = RawReply(o.cmd.text, "", False, True, t0 - o.t_sent, o.attempt, superseded=True)
+                self.stats.superseded += 1
+                self._record("superseded", o.cmd.text, by=cmd.text)
+                self._chan.notify_all()
+            self._inflight = None
+            if cmd.name in ("land", "emergency") and self.keepalive_enabled:
+                self.keepalive_enabled = False
+                self._record("keepalive_off", f"after {cmd.name}")
+            self._send(cmd.text)
+            self._last_app_t = t0
+            self.stats.commands += 1
+            self._record("cmd", cmd.text, attempt=attempt)
+            new = InFlight(cmd, t0, t0 + timeout_s, attempt)
+            if not cmd.replies:
+                new.result = RawReply(cmd.text, "", True, False, 0.0, attempt)
+            else:
+                self._inflight = new
+            return new
 
-    def _await_reply(self, deadline: float) -> str | None:
-        s = self._cmd_sock
-        while True:
-            left = deadline - self.clock()
-            if left <= 0:
-                return None
-            s.settimeout(min(0.2, max(left, 1e-3)))
-            try:
-                data, addr = s.recvfrom(2048)
-            except (TimeoutError, socket.timeout):
-                continue
-            if addr[0] != self.host:
-                self._record("foreign_reply", data.decode("utf-8", "replace"), source=addr[0])
-                continue
-            return data.decode("utf-8", "replace").strip()
+    def poll(self, o: InFlight, wait_s: float = 0.0) -> RawReply | None:
+        """The reply of ``o`` once it came, timed out or was superseded; None while it may still
+        come (waits at most ``wait_s`` for it, never past its deadline)."""
+        with self._chan:
+            end = self.clock() + max(0.0, float(wait_s))
+            while o.result is None:
+                now = self.clock()
+                if now >= o.deadline:
+                    self._time_out(o, now)
+                    break
+                left = min(end, o.deadline) - now
+                if left <= 0:
+                    break
+                self._chan.wait(min(left, 0.2))
+            return o.result
+
+    def awaiting_reply(self) -> bool:
+        """A command is in flight and its reply may still come."""
+        o = self._inflight
+        return o is not None and o.result is None and self.clock() < o.deadline
+
+    def command(self, text: str, timeout_s: float | None = None) -> RawReply:
+        """Send one command and wait for its reply (``timeout_s``, default ``reply_timeout_s``):
+        :meth:`begin` + :meth:`poll`. Only retry-safe commands are re-sent, only after a
+        timeout, at most ``retries`` times."""
+        cmd = sdk.parse_command(text)
+        attempts = 1 + (self.retries if (cmd.retry_safe and cmd.replies) else 0)
+        r = None
+        for attempt in range(1, attempts + 1):
+            r = self.poll(self.begin(cmd.text, timeout_s, attempt), wait_s=float("inf"))
+            if not r.timed_out or r.superseded:
+                return r
+            if attempt < attempts:
+                self.stats.retries += 1
+        return r
 
     def rc(self, lr: int, fb: int, ud: int, yaw: int) -> None:
         """Send ``rc a b c d`` (clamped to +-100, no reply)."""
@@ -246,7 +323,7 @@ class TelloLink:
         self._last_sent_t = t
         self._last_rc = vals
         if app:
-            self._last_app_rc_t = t
+            self._last_app_rc_t = self._last_app_t = t
         self.stats.rc_sent += 1
 
     def _keepalive_loop(self) -> None:
@@ -254,18 +331,21 @@ class TelloLink:
             if not self.keepalive_enabled or self._cmd_sock is None:
                 continue
             now = self.clock()
-            if now - self._last_sent_t < self.rc_keepalive_s:
+            if now - self._last_sent_t < self.rc_keepalive_s or self.awaiting_reply():
+                continue  # recent traffic, or a command is waiting for its reply: an rc would not help
+            silent = now - self._last_app_t
+            if silent >= self.keepalive_max_silence_s:  # the application hangs: let the Tello land itself
+                if not self._keepalive_quiet:
+                    self._keepalive_quiet = True
+                    self._record("keepalive_stopped", f"application silent for {silent:.1f} s")
                 continue
-            if not self._cmd_lock.acquire(blocking=False):
-                continue  # a command is waiting for its reply: an rc now would not help
+            self._keepalive_quiet = False
             try:
                 vals = self._last_rc if now - self._last_app_rc_t < self.rc_stall_s else (0, 0, 0, 0)
                 self._send_rc(vals, app=False)
                 self.stats.keepalives += 1
             except OSError:
                 pass
-            finally:
-                self._cmd_lock.release()
 
     # ------------------------------------------------------------------ state
     def _datagrams(self, sock, size: int):
@@ -349,7 +429,8 @@ class TelloClient:
     from the client's creation, so a flight's times start near 0 as in simulation.
 
     ``command`` never re-sends (``Drone`` contract); only :meth:`connect` repeats ``command``
-    (entering SDK mode twice is harmless) up to ``connect_tries`` times. ``camera``: the
+    (entering SDK mode twice is harmless) up to ``connect_tries`` times. :meth:`begin_command`
+    sends without waiting (the strategy polls the reply once per tick). ``camera``: the
     :class:`~mirrorbench.optics.camera.CameraModel` of the 960x720 stream (default: the Tello's).
     """
 
@@ -381,7 +462,7 @@ class TelloClient:
             if not r.timed_out:
                 break
         if r.ok and (self.link.state_port, self.link.video_port) != (sdk.STATE_PORT, sdk.VIDEO_PORT):
-            self.command(f"port {self.link.state_port} {self.link.video_port}")
+            self.command(f"port {self.link.state_port} {self.link.video_port}", timeout_s=2.0)
         if r.ok:
             self.link.wait_state(1.0)
             self.link.keepalive_enabled = True
@@ -413,23 +494,37 @@ class TelloClient:
 
         self.link.rc(*(clamp_rc(v) for v in (lr, fb, ud, yaw)))
 
-    def command(self, text: str, timeout_s: float | None = None):
-        """Send one command, wait for its reply, never re-send. A command the SDK would reject
-        (out of range, malformed) is not sent: the Reply carries the drone's reply text for it
-        and the client's log says it was refused locally."""
-        from mirrorbench.flight.drone import Reply, default_timeout_s
+    def begin_command(self, text: str, timeout_s: float | None = None):
+        """Send one command now and return its :class:`~mirrorbench.flight.drone.PendingReply`
+        (never waits, never re-sends). A command the SDK would reject (out of range, malformed)
+        is not sent: its reply is the drone's reply text for it and the client's log says it was
+        refused locally. ``timeout_s`` None: :func:`~mirrorbench.flight.drone.default_timeout_s`."""
+        from mirrorbench.flight.drone import PendingReply, Reply, default_timeout_s
 
         try:
             cmd = sdk.parse_command(text)
         except sdk.CommandError as e:
             self.link._record("refused", str(text), reply=e.reply, why=e.why)
-            return Reply(str(text), e.reply or sdk.ERROR, 0.0)
+            return PendingReply.answered(Reply(str(text), e.reply or sdk.ERROR, 0.0))
         if cmd.name == "speed":
             self.speed_mps = cmd.args[0] / 100.0
         t = default_timeout_s(cmd.text, self.speed_mps) if timeout_s is None else timeout_s
-        r = self.link.command(cmd.text, timeout_s=t)
-        is_value = cmd.spec.kind == "read" and not r.timed_out and not r.text.lower().startswith(("error", "unknown"))
-        return Reply(cmd.text, r.text, r.latency_s, timed_out=r.timed_out, is_value=is_value)
+        o = self.link.begin(cmd.text, timeout_s=t)
+
+        def poll(wait_s: float):
+            r = self.link.poll(o, wait_s)
+            if r is None:
+                return None
+            is_value = (cmd.spec.kind == "read" and not r.timed_out
+                        and not r.text.lower().startswith(("error", "unknown")))
+            return Reply(cmd.text, r.text, r.latency_s, timed_out=r.timed_out, is_value=is_value,
+                         superseded=r.superseded)
+
+        return PendingReply(cmd.text, poll=poll)
+
+    def command(self, text: str, timeout_s: float | None = None):
+        """Send one command, wait for its reply, never re-send (:meth:`begin_command`, waited on)."""
+        return self.begin_command(text, timeout_s).poll(float("inf"))
 
     def close(self) -> None:
         self.link.keepalive_enabled = False
