@@ -192,15 +192,18 @@ def test_low_battery_refuses_takeoff():
     assert "takeoff" not in d.names() and not res.landed
 
 
-def test_takeoff_error_aborts_and_lost_reply_continues_without_resend():
+def test_takeoff_error_aborts_and_lost_reply_lands_without_resend():
     d = FakeDrone(h_cm=0, replies={"takeoff": "error Motor stop"})
     res, _ = fly(d)
     assert res.aborted and res.end_reason.startswith("aborted: takeoff_error:error Motor stop")
-    d = FakeDrone(h_cm=0, replies={"takeoff": "timeout"}, frames=lambda t: "none" if t > 30 else "new")
-    res, _ = fly(d, max_flight_s=5.0)
+    assert "land" not in d.names()
+    # a lost reply says nothing about what the drone did: the answer is land, at once
+    d = FakeDrone(h_cm=0, replies={"takeoff": "timeout"})
+    res, _ = fly(d, takeoff_timeout_s=5.0)
     assert d.names().count("takeoff") == 1  # never re-sent
     assert any("reply_lost:takeoff" in e for _, e in res.events)
-    assert res.landed
+    assert res.landed and res.end_reason == "reply_lost:takeoff" and res.exit_code == 3
+    assert d.names()[-1] == "land" and t_of(d, "land") - t_of(d, "takeoff") == pytest.approx(5.0, abs=DT + 0.06)
 
 
 def test_geofence_and_height_limit():
@@ -275,7 +278,19 @@ def test_acquire_timeout_lands_in_place():
     assert t_of(d, "land") == pytest.approx(StrategyParams().acquire_timeout_s, abs=1.0)
 
 
-@pytest.mark.parametrize("reply", ["error No valid imu", "out of range"])
+def test_no_valid_imu_lands_at_once():
+    """`error No valid imu`: the Tello lost its state estimate -- no dead reckoning, land."""
+    d = FakeDrone(replies={"forward": "error No valid imu"})
+    res, _ = fly(d, perception=FakePerception(d, lambda t: mk_est(t, "mirror", 0.3, 0.0, 0.6)),
+                 controller=StubController())
+    assert res.landed and res.end_reason == "no_valid_imu" and res.exit_code == 3
+    t_fwd, t_land = t_of(d, "forward"), t_of(d, "land")
+    assert t_land - t_fwd < 0.1  # the same tick
+    assert not any(rc[1] > 0 for t, rc in d.rcs if t_fwd < t)  # no rc fallback
+    assert not any("displace_error_fallback" in e for _, e in res.events)
+
+
+@pytest.mark.parametrize("reply", ["out of range"])
 def test_refused_final_move_falls_back_to_rc(reply):
     d = FakeDrone(replies={"forward": reply})
     res, _ = fly(d, perception=FakePerception(d, lambda t: mk_est(t, "mirror", 0.3, 0.0, 0.6)),
@@ -298,11 +313,75 @@ def test_lost_reply_to_the_final_move_is_never_resent():
     assert any("reply_lost:forward" in e for _, e in res.events)
 
 
-def test_land_error_is_retried():
+def test_land_error_is_retried_every_land_retry_s():
     d = FakeDrone(replies={"land": "error"})
     res, _ = fly(d, perception=FakePerception(d, lambda t: mk_est(t, "mirror", 0.3, 0.0, 0.6)),
+                 controller=StubController(), land_retry_s=0.5)
+    lands = [t for t, c in d.sent if c == "land"]
+    assert len(lands) == 2 and res.landed
+    assert lands[1] - lands[0] == pytest.approx(0.5, abs=DT + 1e-9)
+    assert not any(rc != (0, 0, 0, 0) for t, rc in d.rcs if t > lands[0])  # no rc while landing
+
+
+class RefusingLand(FakeDrone):
+    """Every land refused; the drone stays up."""
+
+    def command(self, text, timeout_s=None):
+        if text.split()[0] == "land":
+            self.sent.append((self.t, text))
+            self.t += 0.05
+            return Reply(text, "error", 0.05)
+        return super().command(text, timeout_s)
+
+
+def test_land_retries_then_rc_descent_then_gives_up_in_ticks():
+    from mirrorbench.flight.failsafe import RC_DESCENT, RC_DESCENT_S
+
+    d = RefusingLand()
+    P = StrategyParams()
+    res, s = fly(d, perception=FakePerception(d, lambda t: mk_est(t, "mirror", 0.3, 0.0, 0.6)),
                  controller=StubController())
-    assert d.names().count("land") == 2 and res.landed
+    lands = [t for t, c in d.sent if c == "land"]
+    assert np.allclose(np.diff(lands[:P.land_retries + 1]), P.land_retry_s, atol=DT + 0.06)
+    descent = [t for t, rc in d.rcs if rc[2] < 0]
+    assert descent and descent[0] >= lands[P.land_retries] - 1e-9
+    assert max(rc[2] for _, rc in d.rcs if rc[2] < 0) >= RC_DESCENT[2]
+    # land keeps being re-sent while descending, and the landing ends (not landed) in bounded time
+    assert len(lands) > P.land_retries + 3
+    assert res.end_reason == "land_retries_exhausted" and not res.landed
+    assert descent[-1] - descent[0] == pytest.approx(RC_DESCENT_S, abs=2 * DT + 0.1)
+
+
+def test_kill_key_during_the_rc_descent_stops_the_motors():
+    """The kill key is read every tick: the landing's rc descent is no loop it cannot break."""
+    r, w = os.pipe()
+    try:
+        d = RefusingLand(hooks={12.0: lambda: os.write(w, b" ")})
+        s = LandingStrategy(d, FakePerception(d, lambda t: mk_est(t, "mirror", 0.3, 0.0, 0.6)), StubController(),
+                            StrategyParams(), kill_keys=b" ", key_fd=r)
+        res = s.run()
+    finally:
+        os.close(r)
+        os.close(w)
+    t_em = t_of(d, "emergency")
+    assert any(rc[2] < 0 for t, rc in d.rcs if t_em - 1.0 < t < t_em)  # it was descending with rc
+    assert res.end_reason == "killed"
+    assert 12.0 <= t_em <= 12.0 + 2 * DT + 0.2
+    assert not [c for t, c in d.sent if t > t_em]  # nothing after the emergency
+    assert res.interrupted and res.exit_code == 130
+    assert any(f[1] == "killed:kill_key" for f in res.failsafes)
+
+
+def test_second_sigint_sends_emergency():
+    d = FakeDrone(hooks={3.0: lambda: os.kill(os.getpid(), signal.SIGINT)})
+    # the first SIGINT lands; land is refused here so the drone is still up at the second one
+    d.replies["land"] = "error"
+    d.hooks[3.35] = lambda: os.kill(os.getpid(), signal.SIGINT)
+    res, _ = fly(d)
+    assert res.interrupted and res.exit_code == 130
+    assert t_of(d, "land") == pytest.approx(3.0, abs=DT + 1e-9)
+    assert t_of(d, "emergency") == pytest.approx(3.35, abs=DT + 1e-9)
+    assert d.names()[-1] == "emergency"
 
 
 def test_steps_and_phase_times_are_consistent():

@@ -56,7 +56,7 @@ SIGNING_KEY = b"mirrorbench/flight/validated_params/v1"
 VALIDATED_CODE = ("flight/drone.py", "flight/perception.py", "flight/controllers.py", "flight/strategy.py",
                   "flight/params.py", "flight/dynamics.py", "flight/wind.py", "flight/camera.py", "flight/sim.py",
                   "detect", "pose", "optics", "markers", "calib/imu.py", "config", "transforms.py",
-                  "flight/sdk.py", "flight/tello_client.py", "flight/tello_fly.py")
+                  "flight/sdk.py", "flight/tello_client.py", "flight/tello_fly.py", "flight/failsafe.py")
 
 
 @dataclass(frozen=True)

@@ -10,8 +10,8 @@ seen: the autonomy clock t0 starts when it leaves, the paper's "autonomous landi
 ``approach_forward`` -> ``blind_transit`` (the marker between the views: keep the last estimate /
 command, with a timeout) -> ``approach_top`` -> ``descend`` -> ``settle`` -> ``displace`` (one
 blind SDK displacement) -> ``pause`` -> ``land`` -> ``landed``; and ``hold`` -> ``search`` ->
-``fallback_land`` when the marker is lost, ``emergency_land`` for a failsafe, ``aborted`` when it
-never flew.
+``fallback_land`` when the marker is lost, ``emergency_land`` for a failsafe, ``killed`` after
+``emergency`` (the kill key, a second Ctrl-C), ``aborted`` when it never flew.
 
 Failsafes, checked every tick in the airborne states before the state's own action:
 
@@ -25,9 +25,19 @@ battery                       land at ``land_battery_pct``                      
 geofence                      land beyond ``geofence_radius_m`` (odometry) or      ``geofence``
                               above ``max_height_m``
 flight time                   land after ``max_flight_s`` from t0                  ``timeout``
-SIGINT / SIGTERM / Ctrl-C     land                                                 ``interrupted``
+SIGINT / SIGTERM / SIGHUP     land (a second SIGINT: ``emergency``)                ``interrupted``
+the kill key                  ``emergency`` (motors off)                           ``killed``
+``error No valid imu``        land (the Tello lost its state estimate)             ``no_valid_imu``
+takeoff reply lost            land (a timeout says nothing about what was done)    ``reply_lost:takeoff``
 any exception, NaN rc         land (traceback in the events)                       ``exception:<T>``
 ============================  ===================================================  =================
+
+Commands never hold the loop: on a link that sends without waiting (our SDK client) takeoff, the
+final displacement and land are polled once per tick while the failsafes keep running, and no rc
+goes out while a reply is awaited or the drone lands; on the lock-step simulation a command's
+reply is there at once and the flight is the same as with blocking commands. Landing, its retry
+timer and the kill switch are in :mod:`mirrorbench.flight.failsafe` (on a real link its watcher
+thread puts ``land`` / ``emergency`` on the wire at once, whatever the loop is doing).
 
 ``LandingStrategy.run()`` never raises: it always tries to end on the ground and returns a
 :class:`FlightResult`. Every timeout is a field of :class:`StrategyParams` with its source.
@@ -36,7 +46,6 @@ any exception, NaN rc         land (traceback in the events)                    
 from __future__ import annotations
 
 import math
-import signal
 import threading
 import traceback
 from dataclasses import dataclass, field
@@ -46,8 +55,13 @@ import numpy as np
 from mirrorbench.config.schema import spec
 from mirrorbench.flight.controllers import ZERO, ControlContext
 from mirrorbench.flight.drone import clamp_rc
+from mirrorbench.flight.failsafe import KILL_SETTLE_S, CommandChannel, Lander, Supervisor, no_valid_imu
 
 TERMINAL = ("landed", "aborted")
+#: The states that land: no rc goes out in them (except the rc descent after failed lands).
+LANDING = ("land", "emergency_land", "fallback_land")
+#: What a state's handler returns to send no rc this tick (a reply is awaited, or it lands).
+NO_RC = ("no-rc",)
 AIRBORNE = ("acquire", "approach_forward", "blind_transit", "approach_top", "descend", "settle", "displace",
             "pause", "hold", "search", "takeoff")
 VISION = ("acquire", "approach_forward", "blind_transit", "approach_top", "descend", "settle", "hold", "search")
@@ -55,7 +69,8 @@ VISION = ("acquire", "approach_forward", "blind_transit", "approach_top", "desce
 
 @dataclass(frozen=True)
 class StrategyParams:
-    """``[strategy]``: the state machine's thresholds and timeouts, each with its source."""
+    """``[strategy]``: the state machine's thresholds and timeouts, each with its source.
+    ``land_retry_s``: a land refused, timed out or not descending is re-sent this often."""
 
     approach_height_m: float = spec(1.5, lo=0.3, hi=5.0, doc="climb to this after a takeoff: the paper's rig height")
     takeoff_min_battery_pct: float = spec(30.0, lo=0.0, hi=100.0, doc="refuse takeoff below (assumption; conservative)")
@@ -100,7 +115,9 @@ class StrategyParams:
     landed_h_cm: int = spec(10, lo=0, hi=100, doc="h at or below this counts as on the ground")
     rc_slew_per_s: float = spec(400.0, lo=1.0, hi=1e5, doc="rc change limit per second")
     displace_fallback_mps: float = spec(0.2, lo=0.05, hi=2.0, doc="rc dead reckoning after a refused move")
-    tick_timeout_s: float = spec(1.0, lo=0.01, hi=10.0, doc="next_frame timeout on a real link")
+    tick_timeout_s: float = spec(0.1, lo=0.01, hi=10.0,
+                                 doc="next_frame timeout on a real link: the longest tick when no frame comes "
+                                     "(the simulation's 10 Hz control)")
 
 
 @dataclass
@@ -163,11 +180,14 @@ class LandingStrategy:
     marker_side_m : the outer marker's side (for the blind-spot test).
     truth : callable returning the simulator's truth dict (logged; simulation only), or None.
     gain_xy_mps : the rc gain assumed for timeouts (search, fallback displacement).
+    kill_keys, key_fd : the kill key(s) (bytes) and the file descriptor key presses are read from
+        (:func:`mirrorbench.flight.failsafe.key_input`); none: no kill key (signals still work).
     """
 
     def __init__(self, drone, perception, controller, params: StrategyParams | None = None, log=None,
                  footprints=None, truth=None, gain_xy_mps: float = 1.0, gain_z_mps: float = 1.0,
-                 final_blind_alt_m: float = 0.5, marker_side_m: float = 0.25):
+                 final_blind_alt_m: float = 0.5, marker_side_m: float = 0.25, kill_keys: bytes = b"",
+                 key_fd: int | None = None):
         self.drone, self.perception, self.controller = drone, perception, controller
         self.P = params or StrategyParams()
         self.log = log
@@ -190,61 +210,75 @@ class LandingStrategy:
         self.searches = 0
         self.odom = np.zeros(2)
         self._odom_t = None
-        self._interrupt = False
         self._timer = 0.0
         self._pending: list = []
+        self._ev_lock = threading.Lock()
         self._displace_rc = None
-        self._land_tries = 0
+        self._disp = None        # (Displacement, commands still to send) in 'displace'
+        self._inflight = None    # the PendingReply of the state's command (takeoff, a move)
+        self._exceptions = 0
+        self.airborne = False
         self._trace_rows: list = []
+        self.chan = CommandChannel(drone)
+        self.lander = Lander(self.chan, drone, self.P, on_reply=self._note_reply, on_event=self._event)
+        self.supervisor = Supervisor(self.chan, self.lander, kill_keys=kill_keys, key_fd=key_fd, on_event=self._event)
 
     # ================================================================== public
     def run(self) -> FlightResult:
         """Fly until landed or aborted; never raises (see the module docstring)."""
-        restore = self._install_signals()
+        restore = self.supervisor.install()
         try:
-            self._preflight()
+            try:
+                self._preflight()
+            except BaseException as e:  # noqa: BLE001 - Ctrl-C or any error: land
+                self._on_exception(e)
             while self.phase not in TERMINAL:
-                self._tick()
-        except BaseException as e:  # noqa: BLE001 - Ctrl-C or any error: land
-            interrupted = isinstance(e, KeyboardInterrupt)
-            reason = "interrupted" if interrupted else f"exception:{type(e).__name__}"
-            self.result.interrupted |= interrupted
-            self.result.traceback = traceback.format_exc()
-            self._event(f"{reason}: {e}")
-            if self.phase not in TERMINAL:
-                self._safe_land(reason)
+                try:
+                    self._tick()
+                except BaseException as e:  # noqa: BLE001
+                    self._on_exception(e)
         finally:
+            self.supervisor.active = False
             restore()
         self._finish()
         return self.result
 
-    # ================================================================== plumbing
-    def _install_signals(self):
-        if threading.current_thread() is not threading.main_thread():
-            return lambda: None
-        old = {}
-
-        def handler(signum, frame):
-            self._interrupt = True
-
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            try:
-                old[sig] = signal.signal(sig, handler)
-            except (ValueError, OSError):
-                pass
-
-        def restore():
-            for sig, h in old.items():
-                signal.signal(sig, h)
-
-        return restore
+    def _on_exception(self, e: BaseException) -> None:
+        """Any exception (or a KeyboardInterrupt raised inside a call): land now, in ticks."""
+        interrupted = isinstance(e, KeyboardInterrupt)
+        reason = "interrupted" if interrupted else f"exception:{type(e).__name__}"
+        self.result.interrupted |= interrupted
+        self.result.traceback += traceback.format_exc()
+        self._event(f"{reason}: {e}")
+        self._exceptions += 1
+        if self.phase in TERMINAL:
+            return
+        if not self.result.end_reason:
+            self.result.end_reason = reason
+        if not self.airborne:
+            self._abort(reason)
+            return
+        if self._exceptions > self.P.land_retries + 1:  # even landing keeps failing: give up
+            self._event(f"land after {reason} failed {self._exceptions} times: giving up")
+            self._set_phase("aborted", reason)
+            return
+        try:
+            if self.phase not in LANDING:
+                self.result.failsafes.append((self.now() - (self.result.t0_sim_s or 0.0), reason))
+                self.drone.rc(0, 0, 0, 0)
+                self.rc_sent = ZERO
+                self._set_phase("emergency_land", reason)
+            self._land_step(rc_first=False)
+        except BaseException as e2:  # noqa: BLE001 - keep trying to land, on the next tick
+            self._event(f"land after {reason} failed: {type(e2).__name__}: {e2}")
 
     def now(self) -> float:
         return float(self.drone.now())
 
     def _event(self, text: str) -> None:
-        self.result.events.append((self.now(), text))
-        self._pending.append(text)
+        with self._ev_lock:  # the supervisor's watcher thread reports here too
+            self.result.events.append((self.now(), text))
+            self._pending.append(text)
 
     def _mark(self, key: str) -> None:
         self.result.marks.setdefault(key, self.now())
@@ -257,6 +291,8 @@ class LandingStrategy:
         self._event(f"phase {self.phase} -> {phase}" + (f" ({reason})" if reason else ""))
         self.prev_phase, self.phase, self.phase_t0 = self.phase, phase, t
         self._timer = 0.0
+        self._inflight = None  # a reply the state awaited is of no interest to the next one
+        self._disp = None
 
     def _failsafe(self, reason: str) -> None:
         t0 = self.result.t0_sim_s
@@ -273,16 +309,23 @@ class LandingStrategy:
         self.drone.rc(*rc)
         self.rc_sent = rc
 
-    def _command(self, text: str, timeout_s: float | None = None):
-        rep = self.drone.command(text, timeout_s)
-        if self.last_frame_t is not None:  # frames that arrived while blocked were not looked at
+    def _note_reply(self, text: str, rep) -> None:
+        """Log a command's reply (the blocking drone's bookkeeping as well)."""
+        if not self.chan.nonblocking and self.last_frame_t is not None:
+            # blocked in the command: the frames that arrived meanwhile were not looked at
             self.last_frame_t = max(self.last_frame_t, self.now())
         pop = getattr(self.drone, "pop_trace", None)
         if pop is not None and self.log is not None:  # simulation: the motion while blocked, for the log
             self._trace_rows += [(t, tr, st, self.phase) for t, tr, st in pop()]
-        self._event(f"sdk {text} -> {'TIMEOUT' if rep.timed_out else rep.text}")
-        self._last_sdk = (text, "TIMEOUT" if rep.timed_out else rep.text, rep.latency_s)
-        return rep
+        shown = "TIMEOUT" if rep.timed_out else rep.text
+        self._event(f"sdk {text} -> {shown}" + (" (superseded)" if getattr(rep, "superseded", False) else ""))
+        self._last_sdk = (text, shown, rep.latency_s)
+
+    def _stopping(self) -> str | None:
+        """'killed' / 'interrupted' when the kill switch or a signal asks the flight to end."""
+        if self.supervisor.kill is not None:
+            return "killed"
+        return "interrupted" if self.supervisor.interrupts else None
 
     # ================================================================== preflight / takeoff
     def _preflight(self) -> None:
@@ -290,16 +333,23 @@ class LandingStrategy:
         self._dt = 0.0
         rep = d.connect()
         self._event(f"connect -> {'TIMEOUT' if rep.timed_out else rep.text}")
-        self._command("streamon")
+        stream = self.chan.begin("streamon")
+        stream = self._note_if_answered("streamon", stream)
         t_start = self.now()
         self.result.marks["start"] = t_start
         frame = None
-        while self.now() - t_start < max(P.first_frame_s, P.first_state_s):
+        while self.now() - t_start < max(P.first_frame_s, P.first_state_s) and not self._stopping():
             frame = d.next_frame(P.tick_timeout_s)
+            stream = self._note_if_answered("streamon", stream)
             st = d.state()
             if frame is not None and st is not None:
                 break
         st = d.state()
+        if self._stopping():  # on the ground still: nothing took off
+            self.result.interrupted = True
+            if self.supervisor.kill is not None:
+                self.supervisor.emergency(self.supervisor.kill)
+            return self._abort(self._stopping())
         if st is None:
             return self._abort("no_link")
         if frame is None:
@@ -310,28 +360,45 @@ class LandingStrategy:
             if st.bat < P.takeoff_min_battery_pct:
                 return self._abort("low_battery")
             self._set_phase("takeoff")
-            rep = self._command("takeoff", P.takeoff_timeout_s)
-            st = d.state()
-            if rep.timed_out:  # no reply: look at a fresh state before deciding (never re-send takeoff)
-                t_wait = self.now()
-                while self.now() - t_wait < P.first_state_s:
-                    d.next_frame(P.tick_timeout_s)
-                    st = d.state()
-                    if st is not None and st.h > 30:
-                        break
-            if not rep.ok:
-                if rep.timed_out and st is not None and st.h > 30:
-                    self._event("reply_lost:takeoff")
-                else:
-                    return self._abort("takeoff_error:" + (rep.text or "timeout"))
-            self.airborne = True
-            return  # stays in 'takeoff': the ticks climb to approach_height_m, then acquire
+            self.airborne = True  # from here on every way out lands
+            self._inflight = self.chan.begin("takeoff", P.takeoff_timeout_s)
+            rep = self._inflight.poll()
+            if rep is not None:  # a blocking drone: answered already
+                self._inflight = None
+                self._takeoff_reply(rep)
+            return  # stays in 'takeoff': the ticks await the reply, climb to approach_height_m, then acquire
         elif st.bat <= P.land_battery_pct:
             self.airborne = True
             self._set_phase("acquire")
             return self._failsafe("low_battery")
         self.airborne = True
         self._set_phase("acquire")
+
+    def _note_if_answered(self, text: str, pending):
+        """Log ``pending``'s reply if it came; returns None once logged, else ``pending``."""
+        if pending is None:
+            return None
+        rep = pending.poll()
+        if rep is None:
+            return pending
+        self._note_reply(text, rep)
+        return None
+
+    def _takeoff_reply(self, rep) -> None:
+        """ok: climb. No reply: it may or may not have flown -- land. Refused: abort (or land if
+        the state shows the drone up anyway)."""
+        P = self.P
+        self._note_reply("takeoff", rep)
+        if rep.ok:
+            return
+        if rep.timed_out:
+            self._event("reply_lost:takeoff")
+            return self._failsafe("reply_lost:takeoff")
+        st = self.drone.state()
+        if st is not None and st.age_s < P.state_stale_land_s and st.h > P.landed_h_cm:
+            return self._failsafe("takeoff_error:" + rep.text)
+        self.airborne = False
+        return self._abort("takeoff_error:" + rep.text)
 
     def _abort(self, reason: str) -> None:
         self.result.aborted = True
@@ -361,20 +428,47 @@ class LandingStrategy:
             self.last_est, self.last_est_t = est, t
         phase0 = self.phase
         truth0 = self.truth() if (self.truth is not None and self.log is not None) else None
+        self._check_kill()
         override = self._check_failsafes(t, st)
         ctx = ControlContext(t_s=t, dt_s=self._dt, phase=self.phase, time_in_phase_s=t - self.phase_t0, state=st,
                              est=est, last_est=self.last_est, rc_prev=self.rc_sent)
         rc = getattr(self, "_do_" + self.phase)(ctx, frame, st)
         if rc is None:
             rc = ZERO
-        if not all(math.isfinite(float(c)) for c in rc):
-            raise FloatingPointError(f"non-finite rc {rc}")
-        if override is not None:
-            rc = override
-        if self.phase not in TERMINAL:
-            self._send_rc(rc)
+        if rc is not NO_RC:
+            if not all(math.isfinite(float(c)) for c in rc):
+                raise FloatingPointError(f"non-finite rc {rc}")
+            if override is not None and self.phase not in LANDING:
+                rc = override
+            if self.phase not in TERMINAL:
+                self._send_rc(rc)
         self._log_row(t, frame, fresh, est, st, truth=truth0, phase=phase0)
         self._flush_trace()
+
+    def _check_kill(self) -> None:
+        """The kill key or a second Ctrl-C: ``emergency`` (sent already by the supervisor on a
+        real link), then ``killed`` until the state shows the drone on the floor."""
+        sup = self.supervisor
+        if sup.interrupts:
+            self.result.interrupted = True
+        if sup.kill is None or self.phase in TERMINAL + ("killed",):
+            return
+        sup.emergency(sup.kill)
+        self.result.interrupted = True
+        self.result.failsafes.append((self.now() - (self.result.t0_sim_s or 0.0), "killed:" + sup.kill))
+        if not self.result.end_reason:
+            self.result.end_reason = "killed"
+        self._set_phase("killed", sup.kill)
+
+    def _do_killed(self, ctx, frame, st):
+        P = self.P
+        down = st is not None and st.age_s < P.state_stale_land_s and st.h <= P.landed_h_cm
+        if down or ctx.time_in_phase_s >= KILL_SETTLE_S:
+            self.result.landed = bool(down)
+            if down:
+                self._mark("touchdown")
+            self._set_phase("landed" if self.airborne or down else "aborted")
+        return NO_RC
 
     def _flush_trace(self) -> None:
         rows, self._trace_rows = self._trace_rows, []
@@ -400,7 +494,7 @@ class LandingStrategy:
         P = self.P
         if self.phase not in AIRBORNE:
             return None
-        if self._interrupt:
+        if self.supervisor.interrupts:
             self.result.interrupted = True
             self._failsafe("interrupted")
             return ZERO
@@ -532,6 +626,8 @@ class LandingStrategy:
         return rc
 
     def _do_displace(self, ctx, frame, st):
+        """The final blind displacement: its SDK commands one after the other, each reply polled
+        once per tick (no rc meanwhile); a lost reply is never answered by a re-send."""
         P = self.P
         if self._displace_rc is not None:  # rc fallback after a refused move
             v, until = self._displace_rc
@@ -540,16 +636,30 @@ class LandingStrategy:
                 self._set_phase("pause")
                 return ZERO
             return v
-        disp = self.controller.final_displacement(ctx)
-        self._send_rc(ZERO)
-        for cmd in disp.commands:
-            rep = self._command(cmd)
+        if self._disp is None:
+            disp = self.controller.final_displacement(ctx)
+            self._disp = (disp, list(disp.commands))
+            self._send_rc(ZERO)
+        disp, queue = self._disp
+        while True:
+            if self._inflight is None:
+                if not queue:
+                    break
+                self._inflight = self.chan.begin(queue.pop(0))
+            rep = self._inflight.poll()
+            if rep is None:
+                return NO_RC
+            cmd, self._inflight = self._inflight.command, None
+            self._note_reply(cmd, rep)
             if rep.ok:
                 continue
-            if rep.timed_out:  # never re-send a move: it may have flown
+            if rep.timed_out:  # never re-send a move: it may have flown (the next state lands)
                 self._event("reply_lost:" + cmd.split()[0])
                 break
-            # refused (error / out of range): dead-reckon the displacement with rc
+            if no_valid_imu(rep.text):  # the Tello lost its state estimate: no dead reckoning, land
+                self._failsafe("no_valid_imu")
+                return self._land_step()
+            # refused (out of range ...): dead-reckon the displacement with rc
             self._event("displace_error_fallback: " + rep.text)
             vec = np.array([disp.dx_m, disp.dy_m, disp.dz_m])
             dist = float(np.linalg.norm(vec))
@@ -568,38 +678,35 @@ class LandingStrategy:
             return self._do_land(ctx, frame, st)
         return ZERO
 
-    def _do_land(self, ctx, frame, st, reason: str = ""):
-        P = self.P
-        self._send_rc(ZERO)
-        self._mark("land_sent")
-        rep = self._command("land", P.land_timeout_s)
-        st = self.drone.state()
-        on_ground = st is not None and st.h <= P.landed_h_cm
-        if rep.ok or on_ground:
-            self._mark("touchdown")
-            if not self.result.end_reason:
-                self.result.end_reason = "nominal"
-            self.result.landed = True
-            self._set_phase("landed")
-            return ZERO
-        self._land_tries += 1
-        self._event(f"land failed ({'timeout' if rep.timed_out else rep.text}), try {self._land_tries}")
-        if self._land_tries > P.land_retries:
-            # descend with rc until the state says we are down, then land once more
-            t_end = self.now() + 15.0
-            while self.now() < t_end:
-                self.drone.rc(0, 0, -40, 0)
-                self.drone.next_frame(P.tick_timeout_s)
-                s2 = self.drone.state()
-                if s2 is not None and s2.h <= P.landed_h_cm:
-                    break
-            rep = self._command("land", P.land_timeout_s)
+    def _do_land(self, ctx, frame, st):
+        return self._land_step()
+
+    def _land_step(self, rc_first: bool = True):
+        """One tick of a landing (:class:`~mirrorbench.flight.failsafe.Lander`): the first one sends
+        ``land`` (after rc 0), the later ones await it, re-send it every ``land_retry_s`` when it
+        fails, and descend with rc after ``land_retries`` failures; never a loop."""
+        L = self.lander
+        if not L.started:
+            if rc_first:
+                self._send_rc(ZERO)
+            self._mark("land_sent")
+            L.send(with_rc=False)
+        elif L.first_send_t is not None:
+            self.result.marks.setdefault("land_sent", L.first_send_t)  # sent by the supervisor
+        status, rc = L.step(self.drone.state())
+        if status == "landing":
+            return rc if rc is not None else NO_RC
+        if status == "gave_up":
             s2 = self.drone.state()
-            self.result.landed = rep.ok or (s2 is not None and s2.h <= P.landed_h_cm)
-            self._mark("touchdown")
+            self.result.landed = s2 is not None and s2.h <= self.P.landed_h_cm
             if not self.result.end_reason:
                 self.result.end_reason = "land_retries_exhausted"
-            self._set_phase("landed")
+        else:
+            self.result.landed = True
+            if not self.result.end_reason:
+                self.result.end_reason = "nominal"
+        self._mark("touchdown")
+        self._set_phase("landed")
         return ZERO
 
     def _do_emergency_land(self, ctx, frame, st):
@@ -658,8 +765,18 @@ class LandingStrategy:
         self._set_phase("fallback_land", reason)
 
     def _do_takeoff(self, ctx, frame, st):
-        """Climb to the approach height with rc after the SDK takeoff."""
+        """Await the takeoff's reply (no rc meanwhile), then climb to the approach height with rc."""
         P = self.P
+        if self._inflight is not None:
+            rep = self._inflight.poll()
+            if rep is None:
+                return NO_RC
+            self._inflight = None
+            self._takeoff_reply(rep)
+            if self.phase == "emergency_land":
+                return self._land_step()
+            if self.phase != "takeoff":
+                return NO_RC
         h = st.h / 100.0 if st is not None else 0.0
         if h >= P.approach_height_m - 0.05 or ctx.time_in_phase_s > 15.0:
             self._set_phase("acquire")
@@ -670,31 +787,7 @@ class LandingStrategy:
         self._set_phase("acquire")
         return ZERO
 
-    # ================================================================== safety
-    def _safe_land(self, reason: str) -> None:
-        """Land after an exception or interrupt (also tolerates errors while landing)."""
-        if not self.result.end_reason:
-            self.result.end_reason = reason
-        self.result.failsafes.append((self.now() - (self.result.t0_sim_s or 0.0), reason))
-        if not getattr(self, "airborne", False):
-            self._abort(reason)
-            return
-        for _ in range(self.P.land_retries + 1):
-            try:
-                self.drone.rc(0, 0, 0, 0)
-                self._set_phase("emergency_land", reason)
-                self._mark("land_sent")
-                rep = self.drone.command("land", self.P.land_timeout_s)
-                self._event(f"sdk land -> {'TIMEOUT' if rep.timed_out else rep.text}")
-                st = self.drone.state()
-                if rep.ok or (st is not None and st.h <= self.P.landed_h_cm):
-                    self.result.landed = True
-                    self._mark("touchdown")
-                    break
-            except BaseException as e:  # noqa: BLE001 - keep trying to land
-                self._event(f"land after {reason} failed: {type(e).__name__}: {e}")
-        self._set_phase("landed" if self.result.landed else "aborted")
-
+    # ================================================================== the end
     def _finish(self) -> None:
         t = self.now()
         self.result.phase_times_s[self.phase] = self.result.phase_times_s.get(self.phase, 0.0) + (t - self.phase_t0)
@@ -706,9 +799,10 @@ class LandingStrategy:
     def _log_row(self, t, frame, fresh, est, st, final: bool = False, truth=None, phase=None) -> None:
         if self.log is None:
             return
-        row = {"t_sim_s": t, "phase": phase or self.phase, "event": "; ".join(self._pending), "frame_index": -1,
+        with self._ev_lock:
+            events, self._pending = self._pending, []
+        row = {"t_sim_s": t, "phase": phase or self.phase, "event": "; ".join(events), "frame_index": -1,
                "frame_age_s": math.nan, "detected": est is not None}
-        self._pending = []
         if frame is not None and fresh:
             row["frame_index"] = int(frame.index)
             row["frame_age_s"] = t - frame.t_capture_s if frame.t_capture_s is not None else t - frame.t_received_s
