@@ -33,7 +33,11 @@ def _scene(overrides=None):
     return load_scene_or_default(str(SCENE), overrides or {})
 
 
-def write_params(path, overrides=None, passed=True, scene=None):
+#: What `mirrorbench landing` validates: per controller, its metrics and whether it passed.
+METRICS = {c: {"n": 10, "success_rate": 1.0, "passed": True} for c in ("paper", "cascade")}
+
+
+def write_params(path, overrides=None, passed=True, scene=None, metrics=None):
     """A validated parameter file as `mirrorbench landing` writes it (its own writer)."""
     from mirrorbench.flight.params import FlightParams, write_validated_params
 
@@ -43,13 +47,13 @@ def write_params(path, overrides=None, passed=True, scene=None):
     exp = path.parent / "landing.toml"
     exp.write_text("name = 'test'\n")
     write_validated_params(path, params, experiment_path=exp, scene=scene or _scene(), passed=passed,
-                           criteria={"success_rate_min": 0.9}, metrics={"n": 10, "success_rate": 1.0})
+                           criteria={"success_rate_min": 0.9}, metrics=METRICS if metrics is None else metrics)
     return path
 
 
 def _args(emu, params, out, **kw):
     a = dict(host=LOOPBACK, params=str(params), unvalidated=False, dry_run=False, out=str(out), scene=str(SCENE),
-             controller=None, seed=0, cmd_port=emu.cfg.cmd_port, state_port=emu.cfg.state_port,
+             controller=None, cmd_port=emu.cfg.cmd_port, state_port=emu.cfg.state_port,
              video_port=emu.cfg.video_port, local_ip=LOOPBACK)
     a.update(kw)
     return argparse.Namespace(**a)
@@ -101,6 +105,42 @@ def test_gate_accepts_a_validated_file_and_refuses_edited_foreign_failed_or_othe
 
     params, validated, reasons = gate(edited, sc, unvalidated=True)
     assert not validated and "signature" in reasons[0] and params.strategy.approach_height_m == 2.5
+
+
+def test_gate_refuses_a_controller_the_file_did_not_validate(tmp_path):
+    sc = _scene()
+    good = write_params(tmp_path / "ok.toml")
+    assert gate(good, sc, controller="cascade")[1] and gate(good, sc, controller="paper")[1]
+    with pytest.raises(ConfigError, match=r"validation\.metrics\.paper_text\.passed.*\(cascade, paper\)"):
+        gate(good, sc, controller="paper_text")
+    failed_one = write_params(tmp_path / "one.toml", metrics={**METRICS, "cascade": {"n": 10, "passed": False}})
+    with pytest.raises(ConfigError, match=r"metrics\.cascade\.passed"):
+        gate(failed_one, sc, controller="cascade")
+    # the file's own controller is checked too (a file whose metrics do not cover it)
+    only_cascade = write_params(tmp_path / "c.toml", metrics={"cascade": METRICS["cascade"]})
+    with pytest.raises(ConfigError, match=r"metrics\.paper\.passed"):
+        gate(only_cascade, sc)
+    params, validated, reasons = gate(good, sc, unvalidated=True, controller="paper_text")
+    assert not validated and "paper_text" in reasons[0]
+
+
+@pytest.mark.parametrize("extra, flag", [(["--controller", "paper_text"], "paper_text"), (["--set", "a.b=1"], "--set"),
+                                         (["--seed", "3"], "--seed"), (["--wind", "indoor"], "--wind"),
+                                         (["--quick"], "--quick"), (["--start-distance", "2"], "--start-distance")])
+def test_cli_refuses_unvalidated_controllers_and_sim_options_before_any_packet(tmp_path, capsys, extra, flag):
+    from mirrorbench.cli import main
+
+    good = write_params(tmp_path / "ok.toml")
+    with emulator(tmp_path, faults=[]) as emu:
+        c = emu.cfg
+        rc = main(["fly", "--tello", "--host", LOOPBACK, "--local-ip", LOOPBACK, "--cmd-port", str(c.cmd_port),
+                   "--state-port", str(c.state_port), "--video-port", str(c.video_port), "--params", str(good),
+                   "--out", str(tmp_path / "o"), *extra])
+        err = capsys.readouterr().err
+    lines = [ln for ln in err.splitlines() if "error" in ln]
+    assert rc == 2 and len(lines) == 1 and flag in lines[0], err
+    log = emulator_log(emu)
+    assert not (log.event == "cmd").any()  # refused before any packet
 
 
 def test_cli_refuses_an_edited_file_without_flying(tmp_path, capsys):
@@ -194,8 +234,8 @@ def _airborne_near_marker():
     return {"rig.distance_m": 0.7, "rig.lateral_m": 0.0, "rig.height_m": 1.2}
 
 
-def test_fault_rejected_final_move_falls_back_and_lands(tmp_path):
-    """`error No valid imu` (the VPS in poor light) to every move: rc fallback, then land."""
+def test_fault_no_valid_imu_lands(tmp_path):
+    """`error No valid imu` (the VPS in poor light) to every move: no dead reckoning, land."""
     params = write_params(tmp_path / "p.toml", {"controller.name": "cascade"})
     with emulator(tmp_path, faults=["vps_error:from=start,at_s=0"], frames="synthetic", scale=0.5, fps=15,
                   dynamics=FAST, overrides=_airborne_near_marker(), start_airborne=True) as emu:
@@ -203,12 +243,16 @@ def test_fault_rejected_final_move_falls_back_and_lands(tmp_path):
         rc = fly_tello(_args(emu, params, out))
     s = _summary(out)
     ev = " | ".join(_events(s))
-    assert s["landed"], ev[-2000:]
-    assert "No valid imu" in ev and "displace_error_fallback" in ev
+    assert s["landed"] and s["end_reason"] == "no_valid_imu" and rc == 3, ev[-2000:]
+    assert "No valid imu" in ev and "displace_error_fallback" not in ev
     log = emulator_log(emu)
     assert log.iloc[-1]["mode"] == "landed"
     assert (log.event == "fault").any()
-    assert rc in (0, 3)
+    cmds = log[log.event.isin(["cmd", "rc"])]
+    t_err = log.loc[(log.event == "reply") & log.text.str.contains("No valid imu"), "t_sim_s"].iloc[0]
+    after = cmds[(cmds.t_sim_s > t_err) & (cmds.event == "cmd")]
+    assert after.iloc[0]["text"] == "land"  # (after rc 0 0 0 0)
+    assert set(cmds.loc[cmds.t_sim_s >= after.iloc[0]["t_sim_s"], "text"]) == {"land"}
 
 
 def test_fault_frozen_video_hovers_then_lands(tmp_path):
@@ -246,14 +290,14 @@ def test_fault_lost_marker_searches_then_lands(tmp_path):
     assert emulator_log(emu).iloc[-1]["mode"] == "landed"
 
 
-def test_fault_dropped_takeoff_reply_then_ctrl_c(tmp_path):
-    """The takeoff's reply is lost: the state shows the drone airborne, no second takeoff is sent
-    and the flight goes on; then Ctrl-C mid-flight: it lands, exit 130."""
+def test_fault_dropped_takeoff_reply_lands_then_ctrl_c_is_harmless(tmp_path):
+    """The takeoff's reply is lost: the drone took off, but a lost reply says nothing about that, so
+    the client answers with land (no second takeoff); a Ctrl-C while it lands re-sends land only."""
     params = write_params(tmp_path / "p.toml", {"strategy.takeoff_timeout_s": 3.0})
     with emulator(tmp_path, faults=["drop_reply:cmd=takeoff,n=1"], frames="synthetic", scale=0.5, fps=15,
                   dynamics=FAST, overrides=FORWARD_START) as emu:
         out = tmp_path / "f"
-        timer = threading.Timer(8.0, lambda: os.kill(os.getpid(), signal.SIGINT))
+        timer = threading.Timer(4.0, lambda: os.kill(os.getpid(), signal.SIGINT))
         timer.start()
         try:
             rc = fly_tello(_args(emu, params, out))
@@ -261,8 +305,11 @@ def test_fault_dropped_takeoff_reply_then_ctrl_c(tmp_path):
             timer.cancel()
     s = _summary(out)
     ev = _events(s)
-    assert rc == 130 and s["landed"] and s["end_reason"] == "interrupted", ev[-10:]
+    assert s["landed"] and s["end_reason"] == "reply_lost:takeoff", ev[-10:]
+    assert rc in (3, 130)
     assert "reply_lost:takeoff" in ev
     log = emulator_log(emu)
-    assert (log.loc[log.event == "cmd", "text"] == "takeoff").sum() == 1
+    cmds = log.loc[log.event == "cmd", "text"].tolist()
+    assert cmds.count("takeoff") == 1 and "land" in cmds
+    assert set(cmds[cmds.index("land"):]) == {"land"}  # nothing but land after land
     assert log.iloc[-1]["mode"] == "landed"

@@ -46,16 +46,17 @@ def register(subparsers) -> None:
     p.add_argument("--scene", default=None, help=f"scene TOML (default {DEFAULT_SCENE})")
     p.add_argument("--controller", default=None,
                    help="paper (the authors' flown rules, default), paper_text (the paper's text), cascade (ours)")
-    p.add_argument("--seed", type=int, default=0, help="seed of everything random in the simulation (default 0)")
+    p.add_argument("--seed", type=int, default=None, help="(sim) seed of everything random in the simulation "
+                                                           "(default 0)")
     p.add_argument("--quick", action="store_true",
-                   help="the acceptance flight: 480x360 at 4 spp, 10 Hz, no blur, 0.2 s latency, start 2.7 m ahead, "
+                   help="(sim) the acceptance flight: 480x360 at 4 spp, 10 Hz, no blur, 0.2 s latency, start 2.7 m ahead, "
                         "0.1 m to the side, 1.5 m up, no wind")
     p.add_argument("--out", default=None, help="output directory (flight.parquet, summary.json, flight_xyz.png)")
     p.add_argument("--params", default=None,
                    help="flight parameter file: a validated_params.toml (required for --tello) or, for --sim, "
                         "a TOML with [controller] [dynamics] [strategy] [fidelity] [wind] [start] tables")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a flight parameter, e.g. dynamics.rc_gain_xy_mps=1.0 (repeatable)")
+                   help="(sim) override a flight parameter, e.g. dynamics.rc_gain_xy_mps=1.0 (repeatable)")
     p.add_argument("--start-distance", type=float, default=None, metavar="M", help="(sim) start: ground distance "
                                                                                      "lens -> marker, m")
     p.add_argument("--start-lateral", type=float, default=None, metavar="M", help="(sim) marker to the left, m")
@@ -126,6 +127,8 @@ def _fly(args) -> int:
         return _err("--dry-run and --unvalidated are for --tello")
     if not args.out:
         return _err("--sim needs --out DIR")
+    if args.seed is None:
+        args.seed = 0
     return _fly_sim(args)
 
 

@@ -3,10 +3,21 @@ gated by a validated parameter file.
 
 The gate (:func:`gate`): the parameter file must be one written by a passing landing Monte Carlo
 (``mirrorbench landing``): its signature must match its content (not edited), its format must
-be ours (not foreign), ``validation.passed`` true, the validated code the running code, and the
-rig it validated the rig flown here (camera model, ``T_body_cam`` within 1e-6, mirror, marker).
-Anything else is refused with one line naming the field, unless ``--unvalidated`` (then a
-warning, and ``validated = false`` with the reasons in ``summary.json``).
+be ours (not foreign), ``validation.passed`` true, the validated code the running code, the
+rig it validated the rig flown here (camera model, ``T_body_cam`` within 1e-6, mirror, marker),
+and the controller flown (``--controller``, else the file's) one the file validated
+(``validation.metrics.<name>.passed``: the Monte Carlo validates ``paper`` and ``cascade``; a
+``paper_text`` flight is refused unless a file validated it). Anything else is refused with one
+line naming the field, unless ``--unvalidated`` (then a warning, and ``validated = false`` with
+the reasons in ``summary.json``). Options of the simulation (``--set``, ``--seed``, ``--wind``,
+``--quick``, ``--start-*``, ``--frames``) are refused with ``--tello``: a real drone flies the
+validated parameters as they are, and nothing is silently ignored.
+
+Kill switch (:mod:`mirrorbench.flight.failsafe`): the kill key (``--kill-key``, default space;
+read from the terminal, one key at a time) sends ``emergency`` (motors off) at once; Ctrl-C,
+SIGTERM or SIGHUP send ``rc 0 0 0 0`` + ``land`` at once and the flight ends landed, a second
+Ctrl-C sends ``emergency``. These act from a watcher thread, whatever the control loop is
+doing (no command blocks it: replies are polled once per tick).
 
 ``--dry-run`` connects, reads the replies to the read commands, streams video, runs perception
 at 2 Hz and prints its estimates, and never takes off (nothing but ``command``, ``port``, the
@@ -17,12 +28,13 @@ Every run writes ``OUT/flight.parquet`` (the simulation's log columns without th
 ``OUT/sdk.jsonl`` (every SDK exchange of the client, with times).
 
 Exit codes: 0 a nominal landing (or a dry run that connected and streamed), 3 landed through a
-failsafe, 4 aborted before take-off (or a dry run without link or video), 130 interrupted after
-landing, 2 refused input (the CLI's convention).
+failsafe, 4 aborted before take-off (or a dry run without link or video), 130 interrupted (Ctrl-C,
+SIGTERM, the kill key), 2 refused input (the CLI's convention).
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import sys
@@ -41,6 +53,10 @@ DRY_RUN_QUERIES = ("battery?", "sdk?", "sn?", "height?", "tof?", "temp?", "attit
 DRY_RUN_S = 10.0
 DRY_RUN_ESTIMATE_HZ = 2.0
 T_BODY_CAM_TOL = 1e-6
+#: ``fly`` options that only the simulation reads: (attribute, flag). Refused with --tello.
+SIM_ONLY_OPTIONS = (("set", "--set"), ("seed", "--seed"), ("wind", "--wind"), ("quick", "--quick"),
+                    ("start_distance", "--start-distance"), ("start_lateral", "--start-lateral"),
+                    ("start_height", "--start-height"), ("start_yaw", "--start-yaw"), ("frames", "--frames"))
 
 
 def add_fly_arguments(p) -> None:
@@ -53,11 +69,15 @@ def add_fly_arguments(p) -> None:
                    help="(tello) the address our sockets bind to (default every interface)")
     p.add_argument("--dry-run-s", type=float, default=DRY_RUN_S, metavar="S",
                    help=f"(tello) how long a --dry-run streams (default {DRY_RUN_S:g} s)")
+    p.add_argument("--kill-key", default="space", metavar="KEY",
+                   help="(tello) the kill switch: this key (space, or one character such as k) sends emergency "
+                        "(motors off) at once; Ctrl-C lands, a second Ctrl-C stops the motors (default space)")
 
 
 # --------------------------------------------------------------------------- the gate
-def gate(params_path, scene, unvalidated: bool = False):
-    """``(FlightParams, validated, reasons)`` for flying ``scene``'s rig with ``params_path``.
+def gate(params_path, scene, unvalidated: bool = False, controller: str | None = None):
+    """``(FlightParams, validated, reasons)`` for flying ``scene``'s rig with ``params_path`` and
+    ``controller`` (None: the file's).
 
     Raises :class:`~mirrorbench.errors.ConfigError` (one line, naming the file and field) when the
     file is refused and ``unvalidated`` is False. With ``unvalidated`` the file still has to be a
@@ -72,6 +92,7 @@ def gate(params_path, scene, unvalidated: bool = False):
     try:
         vp = load_validated_params(p)
         _check_rig(p, vp.rig, scene)
+        _check_controller(p, vp.validation, controller or vp.params.controller.name)
         return vp.params, True, []
     except ConfigError as e:
         if not unvalidated:
@@ -83,6 +104,29 @@ def gate(params_path, scene, unvalidated: bool = False):
     table = data.get("params", data)
     params = flight_params_from_dict(table if isinstance(table, dict) else {}, f"{p}: params")
     return params, False, reasons
+
+
+def _check_controller(path: Path, validation: dict, name: str) -> None:
+    """The controller flown must be one the file's Monte Carlo validated (``metrics.<name>.passed``)."""
+    metrics = validation.get("metrics", {})
+    metrics = metrics if isinstance(metrics, dict) else {}
+    m = metrics.get(name)
+    if isinstance(m, dict) and m.get("passed") is True:
+        return
+    ok = sorted(k for k, v in metrics.items() if isinstance(v, dict) and v.get("passed") is True)
+    raise ConfigError(str(path), f"validation.metrics.{name}.passed", m.get("passed") if isinstance(m, dict) else None,
+                      f"true: the controller flown must be one this file validated ({', '.join(ok) or 'none'}); "
+                      f"validate {name} with `mirrorbench landing` or choose --controller "
+                      + (ok[0] if ok else "paper"))
+
+
+def refuse_sim_options(args) -> None:
+    """One line naming the first simulation-only option given with --tello."""
+    for attr, flag in SIM_ONLY_OPTIONS:
+        v = getattr(args, attr, None)
+        if v is not None and v is not False and v != [] and v != ():
+            raise InputError(f"{flag} does not apply to --tello: a real drone flies the validated parameters "
+                             "file as it is (it is a `fly --sim` option)")
 
 
 def _check_rig(path: Path, rig: dict, scene) -> None:
@@ -181,8 +225,13 @@ def fly_tello(args) -> int:
             raise InputError(f"--{name.replace('_', '-')} {v}: allowed 1-65535")
     if getattr(args, "dry_run_s", None) is not None and not 0.5 <= float(args.dry_run_s) <= 3600:
         raise InputError(f"--dry-run-s {args.dry_run_s}: allowed 0.5-3600")
+    refuse_sim_options(args)
+    from mirrorbench.flight.failsafe import key_input, kill_key_bytes
+
+    kill_keys = kill_key_bytes(getattr(args, "kill_key", None))
     scene = _load_scene(getattr(args, "scene", None))
-    params, validated, reasons = gate(args.params, scene, bool(getattr(args, "unvalidated", False)))
+    params, validated, reasons = gate(args.params, scene, bool(getattr(args, "unvalidated", False)),
+                                      controller=getattr(args, "controller", None))
     if not validated:
         print("WARNING: flying UNVALIDATED parameters (--unvalidated): " + "; ".join(reasons), file=sys.stderr)
     out = Path(args.out)
@@ -198,11 +247,17 @@ def fly_tello(args) -> int:
     from mirrorbench.flight.strategy import LandingStrategy
 
     log = FlightLog()
-    strategy = LandingStrategy(client, perception, controller, params.strategy, log=log, footprints=footprints,
-                               truth=None, gain_xy_mps=gxy, gain_z_mps=gz)
+    key_name = "SPACE" if kill_keys == b" " else kill_keys[:1].decode()
+    print(f"fly --tello: kill switch: {key_name} stops the motors at once; Ctrl-C lands (a second Ctrl-C stops "
+          "the motors)", file=sys.stderr, flush=True)
     t_wall = time.perf_counter()
+    given_fd = getattr(args, "key_fd", None)  # tests: a pipe to type into
     try:
-        result = strategy.run()
+        with (contextlib.nullcontext(given_fd) if given_fd is not None else key_input()) as key_fd:
+            strategy = LandingStrategy(client, perception, controller, params.strategy, log=log,
+                                       footprints=footprints, truth=None, gain_xy_mps=gxy, gain_z_mps=gz,
+                                       kill_keys=kill_keys, key_fd=key_fd)
+            result = strategy.run()
     finally:
         client.close()
     df = log.frame(result.t0_sim_s)
