@@ -18,6 +18,28 @@ FAST = {"takeoff_spool_s": 0.1, "takeoff_settle_s": 0.2, "takeoff_speed_mps": 1.
         "land_speed_mps": 1.0, "motor_stop_s": 0.2}
 
 
+#: What `mirrorbench landing` validates: per controller, its metrics and whether it passed.
+METRICS = {c: {"n": 10, "success_rate": 1.0, "passed": True} for c in ("paper", "cascade")}
+
+
+def write_params(path, overrides=None, passed=True, scene=None, metrics=None):
+    """A validated parameter file as `mirrorbench landing` writes it (its own writer)."""
+    from mirrorbench.flight.params import FlightParams, write_validated_params
+
+    params = FlightParams()
+    if overrides:
+        params = params.with_overrides(overrides)
+    exp = path.parent / "landing.toml"
+    exp.write_text("name = 'test'\n")
+    if scene is None:
+        from mirrorbench.flight.emulator import load_scene_or_default
+
+        scene = load_scene_or_default(str(ROOT / "scenes" / "table1_indoor.toml"))
+    write_validated_params(path, params, experiment_path=exp, scene=scene, passed=passed,
+                           criteria={"success_rate_min": 0.9}, metrics=METRICS if metrics is None else metrics)
+    return path
+
+
 def free_udp_ports(n: int) -> list[int]:
     socks, ports = [], []
     for _ in range(n):
@@ -38,7 +60,7 @@ def scene():
 
 @contextlib.contextmanager
 def emulator(tmp_path, faults=(), frames="synthetic", fps=10, scale=0.25, battery=87.0,
-             dynamics=None, overrides=None, **cfg_kw):
+             dynamics=None, overrides=None, fault_seed=0, **cfg_kw):
     """A started emulator on loopback with fresh ports; yields it (``.cfg`` has the ports).
     Stopped (and its log written to ``tmp_path/emu``) on exit."""
     from mirrorbench.flight.emulator import EmulatorConfig, FaultPlan, TelloEmulator, build_vehicle, load_scene_or_default
@@ -47,7 +69,7 @@ def emulator(tmp_path, faults=(), frames="synthetic", fps=10, scale=0.25, batter
     sc = load_scene_or_default(str(ROOT / "scenes" / "table1_indoor.toml"), overrides or {})
     cfg = EmulatorConfig(host=LOOPBACK, cmd_port=cp, state_port=sp, video_port=vp, frames=frames,
                          fps=fps, scale=scale, battery_pct=battery, quiet=True, **cfg_kw)
-    plan = FaultPlan.parse(list(faults))
+    plan = FaultPlan.parse(list(faults), seed=fault_seed)
     emu = TelloEmulator(cfg, build_vehicle(scene=sc, config=cfg, faults=plan, dynamics=dynamics), sc, plan,
                         log_dir=tmp_path / "emu")
     emu.start()

@@ -14,7 +14,7 @@ import threading
 import numpy as np
 import pandas as pd
 import pytest
-from tello_helpers import FAST, LOOPBACK, ROOT, emulator, emulator_log
+from tello_helpers import FAST, LOOPBACK, METRICS, ROOT, emulator, emulator_log, write_params
 
 from mirrorbench.errors import ConfigError
 from mirrorbench.flight.tello_fly import fly_tello, gate
@@ -31,24 +31,6 @@ def _scene(overrides=None):
     from mirrorbench.flight.emulator import load_scene_or_default
 
     return load_scene_or_default(str(SCENE), overrides or {})
-
-
-#: What `mirrorbench landing` validates: per controller, its metrics and whether it passed.
-METRICS = {c: {"n": 10, "success_rate": 1.0, "passed": True} for c in ("paper", "cascade")}
-
-
-def write_params(path, overrides=None, passed=True, scene=None, metrics=None):
-    """A validated parameter file as `mirrorbench landing` writes it (its own writer)."""
-    from mirrorbench.flight.params import FlightParams, write_validated_params
-
-    params = FlightParams()
-    if overrides:
-        params = params.with_overrides(overrides)
-    exp = path.parent / "landing.toml"
-    exp.write_text("name = 'test'\n")
-    write_validated_params(path, params, experiment_path=exp, scene=scene or _scene(), passed=passed,
-                           criteria={"success_rate_min": 0.9}, metrics=METRICS if metrics is None else metrics)
-    return path
 
 
 def _args(emu, params, out, **kw):

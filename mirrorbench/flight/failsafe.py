@@ -10,8 +10,8 @@ timer, and the kill switch (a key, SIGINT / SIGTERM / SIGHUP, the interpreter's 
   ``land_retry_s`` while it is refused, its reply timed out, or a fresh state shows no descent;
   an ``ok`` counts unless a fresh state still shows the drone up (a late reply to an earlier
   command can be taken for the land's: the SDK's replies carry no id), and so does a state that
-  shows it down (``h <= landed_h_cm``) once no reply is awaited or for :data:`ON_GROUND_S` (a lost
-  reply); after ``land_retries``
+  shows it down (``h <= landed_h_cm``) for :data:`ON_GROUND_S` (a lost reply; a refused land on
+  the floor, which may be a takeoff spooling up); after ``land_retries``
   failed tries it also descends with rc, and gives up :data:`RC_DESCENT_S` later. It never loops:
   :meth:`Lander.step` runs once per control tick, so nothing in a landing outlasts a tick.
 - :class:`Supervisor`: the kill switch. On a non-blocking link a watcher thread acts on the wire
@@ -150,8 +150,9 @@ class Lander:
                 self._h.append((float(st.received_at_s), int(st.h)))
             down = st is not None and st.age_s < P.state_stale_land_s and st.h <= P.landed_h_cm
             self._down_t = (self._down_t if self._down_t is not None else now) if down else None
-            # down, but while the land's own reply may still come, wait for it a little
-            on_ground = down and (self.pending is None or now - self._down_t >= ON_GROUND_S)
+            # down: at once when no land is awaited and none failed; else only after ON_GROUND_S (the
+            # land's reply may still come; a refused land on the floor may be a takeoff spooling up)
+            on_ground = down and ((self.pending is None and not self.failed) or now - self._down_t >= ON_GROUND_S)
             if on_ground or (self.ok_t is not None and not (fresh and st.h > P.landed_h_cm)):
                 self.outcome = "landed"
                 return self.outcome, None

@@ -344,6 +344,7 @@ class TelloLink:
                 vals = self._last_rc if now - self._last_app_rc_t < self.rc_stall_s else (0, 0, 0, 0)
                 self._send_rc(vals, app=False)
                 self.stats.keepalives += 1
+                self._record("keepalive", "rc %d %d %d %d" % vals)
             except OSError:
                 pass
 
