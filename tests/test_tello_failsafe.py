@@ -361,3 +361,59 @@ def test_sigkill_of_a_stock_djitellopy_script_in_flight_leaves_the_emulator_to_l
     print(f"auto-land {dt:.1f} s after SIGKILL of djitellopy")
     assert dt <= 15.0 + 0.3
     assert log.iloc[-1]["mode"] == "landed"
+
+
+def test_the_exit_path_sends_rc_0_then_land_when_the_interpreter_exits_mid_flight(tmp_path):
+    """A process that installed the supervisor and exits while the drone flies (here: SystemExit
+    with no landing): its atexit hook sends rc 0 0 0 0, then land."""
+    script = f"""
+import sys
+sys.path.insert(0, {str(ROOT)!r})
+from mirrorbench.flight.failsafe import CommandChannel, Lander, Supervisor
+from mirrorbench.flight.strategy import StrategyParams
+from mirrorbench.flight.tello_client import TelloClient
+c = TelloClient("{LOOPBACK}", {{cmd}}, {{state}}, {{video}}, local_ip="{LOOPBACK}")
+assert c.connect().ok
+assert c.command("takeoff", 20).ok
+c.rc(0, 20, 0, 0)
+chan = CommandChannel(c)
+sup = Supervisor(chan, Lander(chan, c, StrategyParams()))
+sup.install()
+raise SystemExit(5)
+"""
+    with emulator(tmp_path, dynamics=FAST) as emu:
+        c = emu.cfg
+        code = script.format(cmd=c.cmd_port, state=c.state_port, video=c.video_port)
+        r = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=60)
+        t_end = time.monotonic() + 15
+        while time.monotonic() < t_end and emu.vehicle.mode != "landed":
+            time.sleep(0.1)
+    assert r.returncode == 5, r.stderr[-2000:]
+    log = emulator_log(emu)
+    cmds = _cmds(log).text.tolist()
+    assert cmds[-2:] == ["rc 0 0 0 0", "land"], cmds[-5:]
+    assert log.iloc[-1]["mode"] == "landed"
+
+
+def test_key_input_reads_single_keys_from_a_terminal():
+    """A terminal is put in cbreak mode (one key at a time, no Enter) and restored after."""
+    import pty
+    import termios
+
+    from mirrorbench.flight.failsafe import key_input
+
+    master, slave = pty.openpty()
+    try:
+        before = termios.tcgetattr(slave)
+        with open(os.dup(slave), "rb", buffering=0) as stream:
+            with key_input(stream) as fd:
+                assert fd is not None
+                assert not termios.tcgetattr(fd)[3] & termios.ICANON
+                os.write(master, b" ")
+                assert os.read(fd, 8) == b" "  # no newline needed
+            assert termios.tcgetattr(slave) == before
+    finally:
+        os.close(master)
+        os.close(slave)
+    with open(os.devnull, "rb") as null, key_input(null) as fd:
+        assert fd is None  # not a terminal or a pipe: no keys
