@@ -393,3 +393,24 @@ def test_steps_and_phase_times_are_consistent():
     assert sum(st.values()) == pytest.approx(res.duration_s)
     assert st["step1_s"] == pytest.approx(0.0)  # seen in the top view from the start
     assert all(math.isfinite(v) and v >= 0 for v in st.values())
+
+
+class DeadLink(FakeDrone):
+    """The link dies in flight: every command and rc raises from t = 2 s on."""
+
+    def command(self, text, timeout_s=None):
+        if self.t >= 2.0:
+            raise OSError("network is unreachable")
+        return super().command(text, timeout_s)
+
+    def rc(self, lr, fb, ud, yaw):
+        if self.t >= 2.0:
+            raise OSError("network is unreachable")
+        super().rc(lr, fb, ud, yaw)
+
+
+def test_a_dead_link_ends_the_flight_in_bounded_time():
+    d = DeadLink()
+    res, _ = fly(d)
+    assert not res.landed and d.t < 60.0
+    assert res.end_reason.startswith("exception:OSError")

@@ -112,6 +112,9 @@ class Lander:
                 self.pending = self.chan.begin("land", self.P.land_timeout_s)
             except Exception as e:  # noqa: BLE001 - a dead link must not stop the caller
                 self.on_event(f"land not sent ({type(e).__name__}: {e})")
+                self.first_send_t = t if self.first_send_t is None else self.first_send_t
+                self.last_send_t, self.pending, self.failed = t, None, True
+                self.tries += 1  # a failed try: retried on the timer, bounded as any other
                 return False
             if self.first_send_t is None:
                 self.first_send_t = t
@@ -132,6 +135,8 @@ class Lander:
         with self._lock:
             if self.outcome is not None:
                 return self.outcome, None
+            if self.disabled:  # emergency: the motors are off, no land can help any more
+                return "gave_up", None
             P = self.P
             now = float(self.drone.now())
             if self.pending is not None:

@@ -251,7 +251,7 @@ class LandingStrategy:
         self.result.traceback += traceback.format_exc()
         self._event(f"{reason}: {e}")
         self._exceptions += 1
-        if self.phase in TERMINAL:
+        if self.phase in TERMINAL or self.phase == "killed":  # killed: the motors are off already
             return
         if not self.result.end_reason:
             self.result.end_reason = reason
