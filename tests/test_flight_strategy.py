@@ -354,9 +354,18 @@ def test_land_retries_then_rc_descent_then_gives_up_in_ticks():
 
 def test_kill_key_during_the_rc_descent_stops_the_motors():
     """The kill key is read every tick: the landing's rc descent is no loop it cannot break."""
+    import time
+
     r, w = os.pipe()
+
+    def press():  # the key, and (fake time runs far faster than the wall clock) until it is read
+        os.write(w, b" ")
+        t_end = time.monotonic() + 5.0
+        while s.supervisor.kill is None and time.monotonic() < t_end:
+            time.sleep(0.005)
+
     try:
-        d = RefusingLand(hooks={12.0: lambda: os.write(w, b" ")})
+        d = RefusingLand(hooks={12.0: press})
         s = LandingStrategy(d, FakePerception(d, lambda t: mk_est(t, "mirror", 0.3, 0.0, 0.6)), StubController(),
                             StrategyParams(), kill_keys=b" ", key_fd=r)
         res = s.run()
