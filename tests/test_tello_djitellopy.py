@@ -72,16 +72,9 @@ def test_stock_djitellopy_session(tmp_path):
 
 def _validated_params(path, controller="cascade"):
     """A validated parameter file as `mirrorbench landing` writes it (its own writer, this code)."""
-    from mirrorbench.flight.emulator import load_scene_or_default
-    from mirrorbench.flight.params import FlightParams, write_validated_params
+    from tello_helpers import write_params
 
-    exp = path.parent / "landing.toml"
-    exp.write_text("name = 'test'\n")
-    scene = load_scene_or_default(str(ROOT / "scenes" / "table1_indoor.toml"))
-    write_validated_params(path, FlightParams().with_overrides({"controller.name": controller}), experiment_path=exp,
-                           scene=scene, passed=True, criteria={"success_rate_min": 0.9},
-                           metrics={"n": 10, "success_rate": 1.0})
-    return path
+    return write_params(path, overrides={"controller.name": controller})
 
 
 @pytest.mark.netns

@@ -334,7 +334,7 @@ def fly_djitellopy(tello, params, out=None, scene=None, unvalidated: bool = Fals
     from mirrorbench.flight.tello_fly import _load_scene, _sha256, _stack, gate
 
     sc = _load_scene(None if scene is None else str(scene))
-    fparams, validated, reasons = gate(params, sc, bool(unvalidated))
+    fparams, validated, reasons = gate(params, sc, bool(unvalidated), controller=controller)
     if not validated:
         print("WARNING: flying UNVALIDATED parameters: " + "; ".join(reasons), file=sys.stderr)
     cam, perception, ctrl, footprints, (gxy, gz) = _stack(sc, fparams, controller)
