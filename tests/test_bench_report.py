@@ -7,29 +7,29 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from mirrorbench.bench import analysis
+from mirrorbench.bench import analysis, paired
 
 
 # ----------------------------------------------------------------------------- paired detection
 def test_mcnemar_exact_is_the_two_sided_binomial_tail():
     # 1 vs 9 discordant pairs: p = 2 * (C(10,0) + C(10,1)) / 2^10, by hand
-    assert analysis.mcnemar_exact(1, 9) == pytest.approx(2 * (1 + 10) / 1024)
-    assert analysis.mcnemar_exact(9, 1) == pytest.approx(2 * (1 + 10) / 1024)
-    assert analysis.mcnemar_exact(5, 5) == 1.0
-    assert analysis.mcnemar_exact(0, 0) == 1.0
-    assert analysis.mcnemar_exact(0, 6) == pytest.approx(2 / 64)
+    assert paired.mcnemar_exact(1, 9) == pytest.approx(2 * (1 + 10) / 1024)
+    assert paired.mcnemar_exact(9, 1) == pytest.approx(2 * (1 + 10) / 1024)
+    assert paired.mcnemar_exact(5, 5) == 1.0
+    assert paired.mcnemar_exact(0, 0) == 1.0
+    assert paired.mcnemar_exact(0, 6) == pytest.approx(2 / 64)
 
 
 def test_paired_detection_counts_and_difference():
     a = np.array([1, 1, 1, 0, 0, 1, 1, 0], bool)
     b = np.array([1, 0, 1, 0, 1, 1, 0, 0], bool)
-    r = analysis.paired_detection(a, b)
+    r = paired.paired_detection(a, b)
     assert (r["n11"], r["n10"], r["n01"], r["n00"]) == (3, 2, 1, 2)
     assert r["rate_a"] == 5 / 8 and r["rate_b"] == 4 / 8 and r["diff"] == pytest.approx(1 / 8)
     assert r["diff_lo"] < r["diff"] < r["diff_hi"]
     assert r["p_mcnemar"] == pytest.approx(1.0)   # 2 vs 1 discordant: p = 2 * 4/8 capped at 1
     with pytest.raises(ValueError):
-        analysis.paired_detection(a, b[:-1])
+        paired.paired_detection(a, b[:-1])
 
 
 @pytest.mark.parametrize("pa, pb_other, rho", [(0.85, 0.80, 0.5), (0.5, 0.5, 0.8), (0.95, 0.6, 0.3)])
@@ -41,15 +41,15 @@ def test_newcombe_paired_interval_covers_the_true_difference_95_percent(pa, pb_o
     for _ in range(sims):
         a = rng.random(n) < pa
         b = np.where(rng.random(n) < rho, a, rng.random(n) < pb_other)
-        r = analysis.paired_detection(a, b)
+        r = paired.paired_detection(a, b)
         cover += r["diff_lo"] <= pa - pb <= r["diff_hi"]
     assert 0.93 <= cover / sims <= 0.985
 
 
 def test_newcombe_interval_at_identical_outcomes_is_symmetric_about_zero():
-    lo, hi = analysis.newcombe_paired_ci(20, 0, 0, 0)
+    lo, hi = paired.newcombe_paired_ci(20, 0, 0, 0)
     assert lo == pytest.approx(-hi) and 0 < hi < 0.25
-    assert all(math.isnan(v) for v in analysis.newcombe_paired_ci(0, 0, 0, 0))
+    assert all(math.isnan(v) for v in paired.newcombe_paired_ci(0, 0, 0, 0))
 
 
 # ----------------------------------------------------------------------------- equivalence (TOST)
@@ -73,7 +73,7 @@ def test_tost_paired_is_two_one_sided_t_tests_by_hand(n10, n01, n11, n00, equiva
     se = math.sqrt((n10 + n01 - n * d * d) / (n - 1) / n)
     p = max(stats.t.sf((d + m) / se, n - 1), stats.t.cdf((d - m) / se, n - 1))
     t95 = stats.t.ppf(0.95, n - 1)
-    r = analysis.tost_paired(a, b, m)
+    r = paired.tost_paired(a, b, m)
     assert r["tost_method"] == "paired t" and r["tost_discordant"] == n10 + n01
     assert r["tost_p"] == pytest.approx(p, rel=1e-9)
     assert (r["tost_ci_lo"], r["tost_ci_hi"]) == pytest.approx((d - t95 * se, d + t95 * se), rel=1e-9)
@@ -97,23 +97,23 @@ def test_tost_power_and_sample_size_against_a_simulation():
             se = np.sqrt(s2 / n)
             p = np.maximum(stats.t.sf((d + m) / se, n - 1), stats.t.cdf((d - m) / se, n - 1))
         sim_power = float(np.mean(np.where(se > 0, p, 1.0) < 0.05))
-        assert analysis.tost_power_paired(p_disc, n, m) == pytest.approx(sim_power, abs=0.04), n
-    n80 = analysis.tost_n_paired(p_disc, m)
-    assert analysis.tost_power_paired(p_disc, n80, m) >= 0.8 > analysis.tost_power_paired(p_disc, n80 - 1, m)
+        assert paired.tost_power_paired(p_disc, n, m) == pytest.approx(sim_power, abs=0.04), n
+    n80 = paired.tost_n_paired(p_disc, m)
+    assert paired.tost_power_paired(p_disc, n80, m) >= 0.8 > paired.tost_power_paired(p_disc, n80 - 1, m)
     # the spp study's forward view: 19 discordant of 160
-    assert analysis.tost_power_paired(19 / 160, 160, m) == pytest.approx(0.145, abs=0.005)
-    assert analysis.tost_n_paired(19 / 160, m) == 409
+    assert paired.tost_power_paired(19 / 160, 160, m) == pytest.approx(0.145, abs=0.005)
+    assert paired.tost_n_paired(19 / 160, m) == 409
 
 
 def test_tost_without_discordant_pairs_uses_the_exact_bound():
     """No discordant pair: |difference| <= discordance rate <= 1 - alpha^(1/n) (exact, one-sided);
     statsmodels' t-test would return p = 0 (no variance) and call 32 pairs equivalent."""
     a, b = _pairs(0, 0, 32, 0)
-    r = analysis.tost_paired(a, b, 0.05)
+    r = paired.tost_paired(a, b, 0.05)
     assert r["tost_method"] == "exact bound" and not r["tost_equivalent"]
     assert r["tost_ci_hi"] == pytest.approx(1 - 0.05 ** (1 / 32)) and r["tost_ci_lo"] == -r["tost_ci_hi"]
     assert r["tost_p"] == pytest.approx(0.95 ** 32) and r["tost_n_for_power"] == 59 and r["tost_power"] == 0.0
-    r59 = analysis.tost_paired(*_pairs(0, 0, 50, 9), 0.05)
+    r59 = paired.tost_paired(*_pairs(0, 0, 50, 9), 0.05)
     assert r59["tost_equivalent"] and r59["tost_ci_hi"] < 0.05 < 1 - 0.05 ** (1 / 58)
 
 
@@ -133,20 +133,20 @@ def test_hand_written_wilson_and_mcnemar_agree_with_statsmodels():
     for n10 in range(0, 40):
         for n01 in range(0, 40):
             ref = mcnemar([[0, n10], [n01, 0]], exact=True).pvalue
-            assert analysis.mcnemar_exact(n10, n01) == pytest.approx(ref, abs=1e-12)
+            assert paired.mcnemar_exact(n10, n01) == pytest.approx(ref, abs=1e-12)
 
 
 # ----------------------------------------------------------------------------- paired error
 def test_paired_error_sees_a_shift_and_not_noise():
     rng = np.random.default_rng(3)
     y = 0.5 + 0.1 * rng.standard_normal(80)
-    same = analysis.paired_error(y + 0.02 * rng.standard_normal(80), y, n_boot=500)
+    same = paired.paired_error(y + 0.02 * rng.standard_normal(80), y, n_boot=500)
     assert same["diff_lo"] < 0 < same["diff_hi"] and same["p_wilcoxon"] > 0.01
-    shifted = analysis.paired_error(y + 0.3 + 0.02 * rng.standard_normal(80), y, n_boot=500)
+    shifted = paired.paired_error(y + 0.3 + 0.02 * rng.standard_normal(80), y, n_boot=500)
     assert 0.25 < shifted["diff_lo"] < shifted["median_diff"] < shifted["diff_hi"] < 0.35
     assert shifted["p_wilcoxon"] < 1e-6 and shifted["n"] == 80
-    assert analysis.paired_error([1.0, 2.0], [1.0, 2.0])["p_wilcoxon"] == 1.0
-    assert analysis.paired_error([], [])["n"] == 0
+    assert paired.paired_error([1.0, 2.0], [1.0, 2.0])["p_wilcoxon"] == 1.0
+    assert paired.paired_error([], [])["n"] == 0
 
 
 # ----------------------------------------------------------------------------- effective rate interval
@@ -294,7 +294,7 @@ def test_paired_summary_matches_frames_across_the_condition_column():
                 fr.append({"rig.distance_m": dist, "reference": ref, "detector": "opencv", "frame": f,
                            "marker": "outer", "view": "forward", "detected": bool(s),
                            "corner_rmse_px": (0.5 if not ref else 0.3) + 0.01 * f})
-    t = analysis.paired_summary(pd.DataFrame(oc).drop(columns="point"), pd.DataFrame(fr), ["rig.distance_m"],
+    t = paired.paired_summary(pd.DataFrame(oc).drop(columns="point"), pd.DataFrame(fr), ["rig.distance_m"],
                                 "reference", False, True, n_boot=200).set_index("rig.distance_m")
     a, b = t.loc[3.4], t.loc[4.2]
     assert (a.n, a.n10, a.n01, a.n11) == (10, 2, 0, 8)

@@ -247,7 +247,7 @@ def test_realism_effects_are_listed_in_order_and_only_significant_ones_named():
     """The effect list keeps the experiment's order (no ranking by the point estimate) and names as
     significant only variants with an exact McNemar p below 0.05; at 4 pairs per cell it says no
     single-distance comparison can be significant."""
-    from mirrorbench.bench.analysis import paired_detection
+    from mirrorbench.bench.paired import paired_detection
     from mirrorbench.bench.reports.realism import _effect_lines
 
     clean = np.ones(20, bool)

@@ -118,7 +118,7 @@ def outer_inner_pose(poses, x_col="rig.distance_m", lo=0.6, hi=1.3, solver=None,
     view pools the points (``x_col`` = NaN)."""
     import pandas as pd
 
-    from mirrorbench.bench.analysis import paired_error
+    from mirrorbench.bench.paired import paired_error
 
     if poses.empty or x_col not in poses.columns:
         return pd.DataFrame()

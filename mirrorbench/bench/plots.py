@@ -229,7 +229,7 @@ def realism_rates(long, path: Path, variants, detectors):
 
 def realism_gain(paired, path: Path, variants):
     """CRA's gain per variant: OpenCV + CRA minus OpenCV on the same frames
-    (:func:`mirrorbench.bench.analysis.paired_detectors` rows), with the 95 % Newcombe interval."""
+    (:func:`mirrorbench.bench.paired.paired_detectors` rows), with the 95 % Newcombe interval."""
     plt = _plt()
     t = paired.set_index("variant").reindex([v for v in variants if v in set(paired["variant"])])
     fig, ax = plt.subplots(figsize=(8.0, 3.8))
@@ -308,7 +308,7 @@ def range_rate(points, fits, x_col: str, x_label: str, path: Path, levels, paper
 
 
 def paired_rates(table, x_col: str, x_label: str, path: Path, label_a: str, label_b: str):
-    """Two panels from a paired comparison table (:func:`mirrorbench.bench.analysis.paired_summary`
+    """Two panels from a paired comparison table (:func:`mirrorbench.bench.paired.paired_summary`
     rows per ``x_col`` x detector): detection rate under both conditions with Wilson intervals, and
     the median corner-RMSE difference (a - b) with its bootstrap interval."""
     plt = _plt()

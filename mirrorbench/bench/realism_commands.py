@@ -68,6 +68,7 @@ def register(subparsers) -> None:
 
 def _limits(args) -> int:
     from mirrorbench.bench import marker_limits as ml
+    from mirrorbench.bench import marker_limits_report as mlr
     from mirrorbench.config.scene import load_scene
     from mirrorbench.errors import InputError
 
@@ -92,12 +93,12 @@ def _limits(args) -> int:
     cmd = "mirrorbench realism limits " + " ".join(shlex.quote(a) for a in sys.argv[3:])
     meta = {"scene": args.scene, "sides": sorted(sides), "spp": args.spp, "window_spp": args.window_spp,
             "frames": frames, "warmup": args.warmup, "command": cmd.strip()}
-    ml.write_limits_report(args.out, run, meta)
+    mlr.write_limits_report(args.out, run, meta)
     out = args.out
-    records = ml.records_frame(run)
-    for r in ml.limits_table(records, "stream" if "stream" in stages else stages[-1]):
-        print(f"{r['dictionary']:>14s} {r['view_angle_deg']:4.0f} deg  side_px_50 {ml._fmt_lim(r, 'side_px_50'):>20s}"
-              f"  side_px_90 {ml._fmt_lim(r, 'side_px_90'):>20s}  n {r['n']}")
+    records = mlr.records_frame(run)
+    for r in mlr.limits_table(records, "stream" if "stream" in stages else stages[-1]):
+        print(f"{r['dictionary']:>14s} {r['view_angle_deg']:4.0f} deg  side_px_50 {mlr.fmt_limit(r, 'side_px_50'):>20s}"
+              f"  side_px_90 {mlr.fmt_limit(r, 'side_px_90'):>20s}  n {r['n']}")
     print(f"wrote {out}/limits.csv, limits_stages.csv, rates.csv, records.parquet, limits.png, README.md")
     return 0
 
@@ -109,7 +110,7 @@ def _rebuild_stream(out):
 
 
 def _rebuild_limits(out):
-    from mirrorbench.bench.marker_limits import rebuild
+    from mirrorbench.bench.marker_limits_report import rebuild
 
     return rebuild(out)
 

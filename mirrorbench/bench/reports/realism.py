@@ -30,7 +30,8 @@ from pathlib import Path
 import numpy as np
 
 from mirrorbench.bench import paper, plots
-from mirrorbench.bench.analysis import DROP_THRESHOLD, X_COL, drop_off, paired_detectors, realism_tables
+from mirrorbench.bench.analysis import DROP_THRESHOLD, X_COL, drop_off, realism_tables
+from mirrorbench.bench.paired import paired_detectors
 from mirrorbench.bench.markdown import METHOD_ROWS, fmt, md_table, pvalue, rate_ci, rerun_line, settings_text, setup_lines
 from mirrorbench.bench.paper import PAPER_DISTANCES_CM, PAPER_TABLE1
 from mirrorbench.bench.results import camera_of
@@ -321,7 +322,7 @@ def _outcomes(info, frames):
 
 
 def _comparison(long, wide, fp, gain, variants, paper_d, paper_fps, info, oc, frames):
-    from mirrorbench.bench.analysis import paired_summary
+    from mirrorbench.bench.paired import paired_summary
 
     out = []
     pa = dict(zip(paper_d, paper_fps["OpenCV + CRA"]))
@@ -497,7 +498,7 @@ def _effect_lines(moves, long, det) -> list[str]:
     """Each effect against ``clean``, in the experiment's order (not ranked), and what this n can
     and cannot say: which differences are significant, where the approximate interval and the exact
     test disagree, and the smallest difference that could reach significance."""
-    from mirrorbench.bench.analysis import mcnemar_exact
+    from mirrorbench.bench.paired import mcnemar_exact
 
     sig = [(v, r) for _, v, r in moves if r["p_mcnemar"] < ALPHA]
     odd = [v for _, v, r in moves if r["p_mcnemar"] >= ALPHA and (r["diff_lo"] > 0 or r["diff_hi"] < 0)]

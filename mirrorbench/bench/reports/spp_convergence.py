@@ -10,7 +10,7 @@ outcomes differ only by the render noise):
 
 Detection: exact McNemar test on the discordant frames (is there a difference?), the difference of
 rates with Newcombe's paired interval, and an equivalence test (TOST, two one-sided paired t-tests on
-the per-frame 0/1 outcomes, :func:`mirrorbench.bench.analysis.tost_paired`) against a stated margin
+the per-frame 0/1 outcomes, :func:`mirrorbench.bench.paired.tost_paired`) against a stated margin
 :data:`EQUIV_MARGIN` in rate (is the difference shown to be smaller than that?), with the power the
 sample had for it at a true difference of 0 and the pairs 80 % power would need. A non-significant
 McNemar is not evidence of no effect: only the TOST can say "equivalent". Corner error: the corner RMSE of the same marker detected under both settings,
@@ -27,7 +27,8 @@ import numpy as np
 
 from mirrorbench.atomic_io import atomic_write
 from mirrorbench.bench import plots
-from mirrorbench.bench.analysis import frame_outcomes, paired_summary, with_points
+from mirrorbench.bench.analysis import frame_outcomes, with_points
+from mirrorbench.bench.paired import paired_summary
 from mirrorbench.bench.markdown import (METHOD_ROWS, fmt, md_table, pvalue, rate_ci, rerun_line, setup_lines)
 from mirrorbench.errors import InputError
 

@@ -17,7 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from mirrorbench.bench.analysis import frame_outcomes, paired_summary, with_points
+from mirrorbench.bench.analysis import frame_outcomes, with_points
+from mirrorbench.bench.paired import paired_summary
 from mirrorbench.bench.markdown import METHOD_ROWS, pvalue, rerun_line, setup_lines
 
 BASELINE = "stream"

@@ -273,7 +273,8 @@ def _readme(info, pts, eff, rate, views, grid, nominal, nom, cov, dist_cm, frame
     b = vis[vis.detector == "opencv"].set_index("distance_cm")
     common = sorted(set(a.index) & set(b.index))
     if common:
-        from mirrorbench.bench.analysis import frame_outcomes, paired_detection
+        from mirrorbench.bench.analysis import frame_outcomes
+        from mirrorbench.bench.paired import paired_detection
 
         gain = float(np.mean([a.loc[d, "effective_rate_fps"] - b.loc[d, "effective_rate_fps"] for d in common]))
         oc = frame_outcomes(frames, ("point",))
@@ -365,7 +366,8 @@ def _three_detectors(pts, frames, det_table) -> list[str]:
     """The section comparing OpenCV + CRA, OpenCV and the authors' loop (claims, false positives,
     where each CRA's successes come from, the floor marker's contour); every number from the tables."""
     from mirrorbench.bench import detection_analysis as da
-    from mirrorbench.bench.analysis import frame_outcomes, paired_detection
+    from mirrorbench.bench.analysis import frame_outcomes
+    from mirrorbench.bench.paired import paired_detection
 
     dets = [d for d in TABLE1_DETECTORS if d in set(pts["detector"])]
     claims = da.detector_claims(frames, det_table, dets).set_index("detector")
