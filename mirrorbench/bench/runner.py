@@ -45,7 +45,6 @@ from mirrorbench.bench.experiment import CLEAN_OVERRIDES, Experiment, point_scen
 # study, before bench in the stage order, records it too
 from mirrorbench.dataset.provenance import DATASET_CODE, dataset_code_hash  # noqa: F401
 from mirrorbench.dataset.writer import config_hash
-from mirrorbench.dataset.frame_store import FRAME_STORE_DIR
 from mirrorbench.dataset.sources import RendererCache, effects_enabled, render_signature  # noqa: F401
 from mirrorbench.errors import InputError, MirrorbenchError
 from mirrorbench.markers import marker_model
@@ -147,6 +146,7 @@ def dataset_key(scene, frames: int, spp: int, seed: int) -> str:
 #: Moved to :mod:`mirrorbench.dataset.sources` (the distributed path needs them below bench);
 #: the names stay importable from here.
 RendererPool = RendererCache
+FRAME_STORE_DIR = "frames"  # cache/frames: linear renders shared by every point and run (dataset.frame_store)
 
 
 def point_key(scene, frames: int, spp: int, seed: int, reference: tuple | None = None) -> str:

@@ -21,10 +21,6 @@ import numpy as np
 
 from mirrorbench.atomic_io import atomic_write
 
-#: The store's folder under a cache directory (``mirrorbench run``'s ``cache/frames``), shared by every
-#: point and run that renders the same frame.
-FRAME_STORE_DIR = "frames"
-
 
 def _baked_scene(scene) -> dict:
     """The part of ``scene`` a render depends on beyond its per-frame arguments."""
