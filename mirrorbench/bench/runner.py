@@ -146,9 +146,7 @@ def dataset_key(scene, frames: int, spp: int, seed: int) -> str:
 #: Moved to :mod:`mirrorbench.dataset.sources` (the distributed path needs them below bench);
 #: the names stay importable from here.
 RendererPool = RendererCache
-#: Linear renders under the cache directory, shared by every point and run that renders the same
-#: frame (:class:`~mirrorbench.dataset.frame_store.LinearFrameStore`).
-FRAME_STORE_DIR = "frames"
+FRAME_STORE_DIR = "frames"  # cache/frames: linear renders shared by every point and run (dataset.frame_store)
 
 
 def point_key(scene, frames: int, spp: int, seed: int, reference: tuple | None = None) -> str:
