@@ -46,6 +46,36 @@ def effects(info) -> list[str]:
     return out
 
 
+def _sensor_stages(se: dict) -> list[str]:
+    """The sensor/ISP stages a run's ``[sensor]`` section switches on, in signal order (sections a
+    run.json of an older version lacks are left out)."""
+    out = []
+    m, fl, isp = se.get("mtf") or {}, se.get("flare") or {}, se.get("isp") or {}
+    if m.get("enabled"):
+        lens = [f"diffraction at f/{se['f_number']:g}"] if m.get("diffraction", True) else []
+        if m.get("aberration_sigma_um"):
+            lens.append(f"{m['aberration_sigma_um']:g} um aberration blur")
+        if m.get("pixel_fill"):
+            lens.append("pixel aperture")
+        out.append("lens MTF (" + " + ".join(lens) + ")" if lens else "lens MTF")
+    if fl.get("enabled") and fl.get("veiling_glare"):
+        out.append(f"{fl['veiling_glare'] * 100:g} % veiling glare")
+    out += [f"{se['exposure']} exposure", f"Poisson shot + {se['read_noise_e']:.1f} e- read noise",
+            f"{se['adc_bits']}-bit ADC"]
+    if isp.get("demosaic", "none") != "none":
+        out.append("bilinear demosaic")
+    if isp.get("denoise", "none") != "none" and isp.get("denoise_strength"):
+        out.append(f"bilateral NR ({isp['denoise_strength']:g} sigma)")
+    if isp.get("temporal_weight", 1.0) < 1.0:
+        out.append(f"temporal NR (weight {isp['temporal_weight']:g})")
+    if isp.get("black_offset"):
+        out.append(f"black offset {isp['black_offset'] * 100:.2g} %")
+    out.append(f"{se['tone']} tone curve")
+    if isp.get("sharpen_amount"):
+        out.append(f"unsharp mask {isp['sharpen_amount']:g}")
+    return out
+
+
 def effects_phrase(info) -> str:
     """E.g. 'the sensor/ISP model (auto exposure, shot + read noise), H.264 at 3 Mbit/s (GOP 30) and
     vibration motion blur (0.05 deg, 200 Hz)' for the run's base scene."""
@@ -54,11 +84,10 @@ def effects_phrase(info) -> str:
     parts = []
     if "sensor" in eff:
         se = sc["sensor"]
-        parts.append(f"the sensor/ISP model ({se['exposure']} exposure, Poisson shot + {se['read_noise_e']:.1f} e- "
-                     f"read noise, {se['adc_bits']}-bit ADC, {se['tone']} tone curve)")
+        parts.append(f"the sensor/ISP model ({', '.join(_sensor_stages(se))})")
     if "video" in eff:
         v = sc["video"]
-        parts.append(f"H.264 at {v['bitrate_bps'] / 1e6:g} Mbit/s (GOP {v['gop_frames']}, {v['preset']})"
+        parts.append(f"H.264 at {v['bitrate_bps'] / 1e6:.3g} Mbit/s (GOP {v['gop_frames']}, {v['preset']})"
                      if v["codec"] == "h264" else f"JPEG at quality {v['jpeg_quality']}")
     if "motion" in eff:
         b = sc["sensor"]["blur"]
