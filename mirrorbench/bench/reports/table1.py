@@ -355,7 +355,9 @@ def _readme(info, pts, eff, rate, views, grid, nominal, nom, cov, dist_cm, frame
            "is an upper bound for the real stream in those respects." if missing and not eff_on else
            "- **Image pipeline.** These frames went through " + effects_phrase(info)
            + (f"; not modelled: {_list(missing)}" if missing else "")
-           + ". `reports/realism/` shows what each scene and image effect does on its own, `reports/stream_effects/` each stage of the calibrated stream switched off at the far end (paired), `reports/stream_realism/` the stream against real Tello frames." if eff_on else ""), ""]
+           + ". `reports/realism/` shows what each scene and image effect does on its own, "
+             "`reports/stream_effects/` each stage of the calibrated stream switched off at the far end "
+             "(paired), `reports/stream_realism/` the stream against real Tello frames." if eff_on else ""), ""]
     if det_table is not None and "opencv+cra_authors" in dets:
         L += _three_detectors(pts, frames, det_table)
     L += [rerun_line(info), ""]
