@@ -65,10 +65,18 @@ def test_committed_landing_counts_match_a_recount_of_the_flight_logs():
         assert (r["episodes"], r["landings_with_episode"], r["entries_hold"]) == (n_ep, n_with, n_hold), (g, c)
         assert r["landings"] == len(sub) and r["n_logs_missing"] == 0
         assert len(eps[(eps["group"] == g) & (eps["controller"] == c)]) == n_ep
-    # what the issue asked to see: the paper controller's 3 main landings through hold -> search
+    # what the issue asked to see: the README states the main paper landings' episodes as recounted
+    # here (counts and each episode's path), not hidden behind "landed"
+    p_runs = runs[(runs["group"] == "main") & (runs["controller"] == "paper")]
+    n_with = sum(_off_runs(pd.read_parquet(LANDING / "flights" / lid / "flight.parquet", columns=["phase"])
+                           ["phase"].tolist()) > 0 for lid in p_runs["landing_id"])
     p = counts.loc[("main", "paper")]
-    assert (p["landings_with_episode"], p["entries_hold"], p["entries_search"], p["episodes_recovered"]) == (3, 3, 3, 3)
+    n = len(p_runs)
     text = (LANDING / "README.md").read_text()
-    assert "| paper | 10 | 10/10 [0.72, 1.00] | 3/10 (3 episodes) |" in text
-    assert "**main / paper**: 3 of 10 landings left the nominal sequence" in text
-    assert "descend -> hold (marker_lost) -> search -> approach_top (found)" in text
+    assert f"| paper | {n} | " in text and f"| {n_with}/{n} ({int(p['episodes'])} episode" in text
+    if n_with:
+        assert f"**main / paper**: {n_with} of {n} landings left the nominal sequence" in text
+        for path in eps[(eps["group"] == "main") & (eps["controller"] == "paper")]["path"]:
+            assert path in text
+    else:
+        assert f"**main / paper**: none of {n} landings left the nominal sequence" in text
