@@ -208,3 +208,18 @@ def test_cascade_filter_crosses_a_blind_spot():
             f.update(est(x_true + np.random.default_rng(k).normal(0, 0.03), 0.0, 1.5, t=t))
     rel = f.relative(TelloState())
     assert rel[0] == pytest.approx(x_true, abs=0.05)
+
+
+def test_text_variant_survives_the_full_parameter_table():
+    """simflight / tello_fly pass the whole built [controller.paper] table (defaults included): the
+    variant must not be overwritten by the defaults, and a value someone changed must win."""
+    import dataclasses
+
+    from mirrorbench.flight.params import FlightParams
+
+    full = dataclasses.asdict(FlightParams().controller.paper)
+    t = make_controller("paper_text", full)
+    assert (t.P.output_map, t.P.reset_rule, t.P.ki_y, t.P.ki_z, t.P.final_move) == ("paper", "paper", 0.001, 0.001, "xy")
+    assert make_controller("paper", full).P == PaperParams()
+    t = make_controller("paper_text", {**full, "ki_y": 0.002})
+    assert t.P.ki_y == 0.002 and t.P.output_map == "paper"

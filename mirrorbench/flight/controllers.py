@@ -726,13 +726,20 @@ CONTROLLERS = ("paper", "paper_text", "cascade")
 def make_controller(name: str, params: dict | None = None, scene=None, camera=None, mirror_geometry=None,
                     T_body_cam=None, gain_xy_mps: float = 1.0, gain_z_mps: float = 1.0, source: str = "--controller"):
     """Build a controller by name (:data:`CONTROLLERS`) with ``params`` (a ``[controller.<name>]``
-    table; for ``paper_text`` the table is ``[controller.paper]``)."""
+    table; for ``paper_text`` the table is ``[controller.paper]``).
+
+    A variant's values replace the table's where the table holds ``PaperParams``' default: the
+    flight parameters hand over the whole built table (every field, defaults included), so only a
+    value that differs from the default says that someone set it, and it wins over the variant."""
+    import dataclasses
+
     from mirrorbench.config.schema import build
     from mirrorbench.errors import ConfigError
 
     params = dict(params or {})
     if name in PAPER_VARIANTS:
-        data = {**PAPER_VARIANTS[name], **params}
+        defaults = dataclasses.asdict(PaperParams())
+        data = {**PAPER_VARIANTS[name], **{k: v for k, v in params.items() if k not in defaults or v != defaults[k]}}
         return PaperController(build(PaperParams, data, source, "controller.paper."), camera, mirror_geometry,
                                T_body_cam, name=name)
     if name == "cascade":
