@@ -9,7 +9,8 @@ Modules (stage order: flight imports every earlier stage, nothing imports flight
 - :mod:`.dynamics` -- Tello flight model and SDK motion primitives; :mod:`.wind` -- steady + Dryden;
 - :mod:`.camera` -- the camera loop (render + sensor + H.264, or synthetic frames);
 - :mod:`.perception` -- detector + pose + mirror conversion + body frame + levelling;
-- :mod:`.controllers` -- ``paper`` (Eqs. 15-17, the authors' rules), ``paper_text``, ``cascade``;
+- :mod:`.controllers` -- ``paper`` (Eqs. 15-17, the authors' rules), ``paper_text``, ``paper_authors``
+  (the authors' lateral cap and settle counter exactly, :mod:`.paper_rules`), ``cascade``;
 - :mod:`.strategy` -- the landing state machine and its failsafes;
 - :mod:`.log` -- flight.parquet, summary.json, the Figure-12 plot; :mod:`.replay` -- ``fly replay``;
 - :mod:`.params` -- FlightParams and the signed validated-parameters file (the real-flight gate);

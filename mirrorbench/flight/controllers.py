@@ -1,5 +1,6 @@
 """Landing controllers behind one interface: the paper's PID (``paper``, its text variants
-``paper_text``) and a faster one of our design (``cascade``).
+``paper_text``, the authors' code exactly ``paper_authors``) and a faster one of our design
+(``cascade``).
 
 A controller turns marker estimates into ``rc`` commands for the strategy's phases
 (:mod:`mirrorbench.flight.strategy`): ``approach`` (forward view, blind transit, top view),
@@ -23,15 +24,19 @@ strategy cd31bda; every constant a field of :class:`PaperParams`):
   compute u, then the reset test (its effect shows from the next tick), then e_prev = e;
 - outputs: x ``30 if u >= 350 else int(0.07 u)`` (text, Eq. 17: ``35 if u >= 350 else 0.1 u``),
   0 below 1100 mm; y ``int(0.5 u)`` capped at 15, 0 if below 4 in magnitude else +/-5 added;
-  any lateral command zeroes the forward one; z ``-int(0.35 u)``;
+  any lateral command zeroes the forward one; z ``-int(0.35 u)``. (The authors cap y at 15 only
+  when ``u >= 350``, and ``int(0.5 u)`` unbounded otherwise: ``paper_authors``,
+  :mod:`.paper_rules`);
 - through the blind spot the last rc is kept (Section 4.2);
-- hover until both horizontal commands have been 0 for 230 frames (7.67 s at 30 fps), then
+- hover until both horizontal commands have been 0 for 230 frames (7.67 s at 30 fps; the authors
+  count 230 loop iterations with both 0, cumulatively: ``paper_authors``), then
   descend with the z law while a pixel bang-bang keeps the top-view marker at (476.5, 177.5) of
   their flipped top half (= (476.5, 181.5) in original 960x720 pixels): lateral +/-13 beyond
   110 px, 0 inside 80 px; longitudinal +/-10 beyond 70 px, 0 inside 50 px, only while the lateral
   one is 0; vertical only while the longitudinal one is 0;
 - below |z| = 700 mm with no lateral command: pause 0.5 s, ``forward |x|/10`` cm (at least the
-  SDK's 20 cm), pause 0.5 s, ``land``. The text's variant also moves laterally.
+  SDK's 20 cm), pause 0.5 s, ``land``. The text's variant also moves laterally. (``paper``
+  averages the pause's estimates; the authors take the last estimate before it: ``paper_authors``.)
 
 ``cascade`` -- ours, aimed at the paper's future work (faster landings): a marker filter in a
 level odometry frame that survives the blind spot; both horizontal axes at once with a
@@ -51,6 +56,8 @@ import numpy as np
 
 from mirrorbench.config.schema import spec
 from mirrorbench.config.tello import REFERENCE_WIDTH_PX
+from mirrorbench.flight.paper_rules import (FINAL_ESTIMATES, SETTLE_COUNTERS, Y_CAP_RULES, SettleCounter,
+                                            final_move_cm, lateral_rc)
 from mirrorbench.optics import camera_model, camera_mount, mirror_model
 
 Rc = tuple  # (lr, fb, ud, yaw) ints
@@ -120,11 +127,18 @@ class PaperParams:
     arrive_x_mm: float = spec(1100.0, lo=0.0, hi=1e4, doc="forward rc forced to 0 below this")
     y_gain: float = spec(0.5, lo=0.0, hi=10.0)
     y_cap: int = spec(15, lo=0, hi=100)
+    y_cap_rule: str = spec("clamp", choices=Y_CAP_RULES,
+                           doc="clamp: int(0.5 u) clamped to +/-y_cap; authors: y_cap if u >= y_sat_u else int(0.5 u)")
+    y_sat_u: float = spec(350.0, lo=0.0, hi=1e5, doc="the authors' lateral threshold (pid.py)")
     y_deadband: int = spec(4, lo=0, hi=100)
     y_offset: int = spec(5, lo=0, hi=100)
     z_gain: float = spec(0.35, lo=0.0, hi=10.0)
     lateral_priority: bool = spec(True, doc="any lateral rc zeroes the forward rc")
     settle_s: float = spec(230 / 30.0, lo=0.0, hi=60.0, doc="230 frames of x = y = 0 at 30 fps")
+    settle_counter: str = spec("consecutive_s", choices=SETTLE_COUNTERS,
+                               doc="consecutive_s: settle_s since x = y = 0; cumulative_frames (authors: j never "
+                                   "reset) / consecutive_frames: settle_frames ticks")
+    settle_frames: int = spec(230, lo=1, hi=100000, doc="the authors' j >= 230")
     align_target_px: list = spec([476.5, 181.5], length=2, lo=0.0, hi=2000.0,
                                  doc="top-view target, original 960x720 pixels (scaled with the width)")
     align_lat_on_px: float = spec(110.0, lo=0.0, hi=1000.0)
@@ -139,13 +153,19 @@ class PaperParams:
                            doc="authors: forward only (their lateral move is commented out); text: x and y")
     min_move_cm: int = spec(20, lo=0, hi=500, doc="SDK minimum move")
     exact_final: bool = spec(False, doc="send round(|x|/10) even below 20 cm (exercises 'out of range')")
+    final_estimate: str = spec("pause_mean", choices=FINAL_ESTIMATES,
+                               doc="pause_mean: the pause's mean, rounded; trigger: the authors' last estimate "
+                                   "before the pause, truncated")
 
 
-#: Named variants: ``paper`` = what the authors flew; ``paper_text`` = the paper's text.
+#: Named variants: ``paper`` = our first reading of the authors' code; ``paper_text`` = the paper's
+#: text; ``paper_authors`` = ``paper`` with the lateral cap, the settle counter and the final
+#: estimate as the authors' code has them (:mod:`.paper_rules`, with the source).
 PAPER_VARIANTS = {
     "paper": {},
     "paper_text": {"ki_y": 0.001, "ki_z": 0.001, "reset_rule": "paper", "output_map": "paper",
                    "final_move": "xy"},
+    "paper_authors": {"y_cap_rule": "authors", "settle_counter": "cumulative_frames", "final_estimate": "trigger"},
 }
 
 
@@ -221,10 +241,12 @@ class PaperController:
         for p in (self.pid_x, self.pid_y, self.pid_z):
             p.reset()
         self.last_rc = ZERO
-        self.zero_since = None
+        self.settle_count = SettleCounter(self.P.settle_counter, self.P.settle_frames, self.P.settle_s,
+                                          self.P.y_deadband)
         self.lat = self.lon = 0
         self.rc_z = 0
         self._settle_samples: list = []
+        self._trigger_est = None
 
     # ---------------------------------------------------------------- output maps (Eq. 17 + rules)
     def map_x(self, u: float, x_mm: float) -> int:
@@ -237,11 +259,7 @@ class PaperController:
 
     def map_y(self, u: float) -> int:
         P = self.P
-        v = int(P.y_gain * u)
-        v = int(_clamp(v, P.y_cap))
-        if abs(v) < P.y_deadband:
-            return 0
-        return v + P.y_offset * _sgn(v)
+        return lateral_rc(u, P.y_cap_rule, P.y_gain, P.y_cap, P.y_sat_u, P.y_deadband, P.y_offset)
 
     def map_z(self, u: float) -> int:
         return -int(self.P.z_gain * u)
@@ -249,8 +267,9 @@ class PaperController:
     # ---------------------------------------------------------------- phases
     def approach(self, ctx: ControlContext) -> Rc:
         est = ctx.est
-        if est is None:
-            return self.last_rc  # blind spot / lost frame: keep the last command (Section 4.2)
+        if est is None:  # blind spot / lost frame: keep the last command (Section 4.2)
+            self.settle_count.tick(ctx.t_s, self.last_rc[0], self.last_rc[1], fresh=False)
+            return self.last_rc
         p = est.p_body_m
         x_mm, y_mm = abs(1000.0 * p[0]), 1000.0 * p[1]
         ux, uy = self.pid_x.update(x_mm), self.pid_y.update(y_mm)
@@ -258,16 +277,11 @@ class PaperController:
         if self.P.lateral_priority and lr != 0:
             fb = 0
         self.last_rc = (lr, fb, 0, 0)
-        if lr == 0 and fb == 0:
-            if self.zero_since is None:
-                self.zero_since = ctx.t_s
-        else:
-            self.zero_since = None
+        self.settle_count.tick(ctx.t_s, lr, fb, fresh=True)
         return self.last_rc
 
     def arrived(self, ctx: ControlContext) -> bool:
-        return (ctx.last_est is not None and ctx.last_est.view == "mirror" and self.zero_since is not None
-                and ctx.t_s - self.zero_since >= self.P.settle_s)
+        return ctx.last_est is not None and ctx.last_est.view == "mirror" and self.settle_count.done(ctx.t_s)
 
     def descend(self, ctx: ControlContext) -> Rc:
         est = ctx.est
@@ -297,7 +311,10 @@ class PaperController:
 
     def at_final_height(self, ctx: ControlContext) -> bool:
         est = ctx.last_est
-        return est is not None and abs(1000.0 * est.p_body_m[2]) < self.P.final_alt_mm and self.lat == 0
+        hit = est is not None and abs(1000.0 * est.p_body_m[2]) < self.P.final_alt_mm and self.lat == 0
+        if hit:
+            self._trigger_est = est  # the authors' tvec3 of this iteration (final_estimate = "trigger")
+        return hit
 
     def settle(self, ctx: ControlContext) -> Rc:
         if ctx.est is not None:
@@ -308,21 +325,23 @@ class PaperController:
         return ctx.time_in_phase_s >= self.P.pause_s
 
     def final_displacement(self, ctx: ControlContext) -> Displacement:
-        """The authors average nothing: the last x; we average the pause's estimates (the text's
-        'average X and Y during hovering'), falling back to the last estimate."""
+        """``pause_mean``: the mean of the pause's estimates (the text's 'average X and Y during
+        hovering'), falling back to the last estimate; ``trigger``: the authors' estimate of the tick
+        that ended the descent, truncated to cm (:func:`.paper_rules.final_move_cm`)."""
         P = self.P
-        if self._settle_samples:
+        if P.final_estimate == "trigger" and (self._trigger_est is not None or ctx.last_est is not None):
+            p = np.asarray((self._trigger_est if self._trigger_est is not None else ctx.last_est).p_body_m, float)
+        elif self._settle_samples:
             p = np.mean(self._settle_samples, axis=0)
         else:
             p = np.asarray(ctx.last_est.p_body_m, float)
-        x_cm = int(round(abs(p[0]) * 100.0))
+        x_cm, y_cm = final_move_cm(p, P.final_estimate)
         cmds, dx, dy = [], 0.0, 0.0
         fwd = x_cm if P.exact_final else max(P.min_move_cm, x_cm)
         if fwd > 0:
             cmds.append(f"forward {fwd}")
             dx = fwd / 100.0
         if P.final_move == "xy":
-            y_cm = int(round(p[1] * 100.0))
             if abs(y_cm) >= P.min_move_cm or (P.exact_final and y_cm != 0):
                 cmds.append(f"{'right' if y_cm > 0 else 'left'} {abs(y_cm)}")
                 dy = -y_cm / 100.0
@@ -372,6 +391,9 @@ class CascadeParams:
     go_speed_cms: int = spec(50, lo=10, hi=100, doc="SDK go speed")
     go_final_height_m: float = spec(0.2, lo=0.05, hi=1.0, doc="the go ends this high above the floor; land from there")
     rc_max: int = spec(60, lo=5, hi=100)
+    rc_max_xy: int = spec(0, lo=0, hi=100,
+                          doc="cap of the two horizontal channels (0: rc_max); the landing experiment's equal-caps "
+                              "comparison sets the paper controller's (experiments/landing.toml [compare])")
     latency_est_s: float = spec(0.3, lo=0.0, hi=3.0, doc="assumed video latency (DJITelloPy #77: 0.3-1 s)")
     sigma_forward_m: list = spec([0.03, 0.05], length=2, lo=0.0, hi=5.0,
                                  doc="forward-view measurement sigma = a + b d (d: distance, m)")
@@ -571,15 +593,17 @@ class CascadeController:
         """Velocity (level: x forward, y right, z down) -> rc, with deadband compensation."""
         P = self.P
 
-        def ch(v, K):
+        def ch(v, K, cap):
             if abs(v) < 1e-3:
                 return 0
             r = 100.0 * v / K
             if abs(r) < P.rc_deadband:
                 r = P.rc_deadband * _sgn(r)
-            return int(round(_clamp(r, P.rc_max)))
+            return int(round(_clamp(r, cap)))
 
-        return (ch(v_level[1], self.K_xy), ch(v_level[0], self.K_xy), ch(-v_level[2], self.K_z), 0)
+        cap_xy = min(P.rc_max, P.rc_max_xy) if P.rc_max_xy > 0 else P.rc_max
+        return (ch(v_level[1], self.K_xy, cap_xy), ch(v_level[0], self.K_xy, cap_xy),
+                ch(-v_level[2], self.K_z, P.rc_max), 0)
 
     def _law(self, ctx, descend: bool) -> Rc:
         rel = self._track(ctx)
@@ -720,13 +744,13 @@ def final_height_m(scene, margin_m: float = 0.06, h_max: float = 2.5, step: floa
 
 
 # ============================================================================ registry
-CONTROLLERS = ("paper", "paper_text", "cascade")
+CONTROLLERS = ("paper", "paper_text", "paper_authors", "cascade")
 
 
 def make_controller(name: str, params: dict | None = None, scene=None, camera=None, mirror_geometry=None,
                     T_body_cam=None, gain_xy_mps: float = 1.0, gain_z_mps: float = 1.0, source: str = "--controller"):
     """Build a controller by name (:data:`CONTROLLERS`) with ``params`` (a ``[controller.<name>]``
-    table; for ``paper_text`` the table is ``[controller.paper]``).
+    table; for ``paper_text`` and ``paper_authors`` the table is ``[controller.paper]``).
 
     A variant's values replace the table's where the table holds ``PaperParams``' default: the
     flight parameters hand over the whole built table (every field, defaults included), so only a
