@@ -9,6 +9,8 @@ Groups of simulated landings (:func:`mirrorbench.flight.simflight.fly_simulation
   ``sensitivity.landings`` per value and controller, with the frame source of ``sensitivity.frames``
   (synthetic by default: it isolates the dynamics from the perception at a fraction of the cost);
 - ``outdoor``: the outdoor scene with wind (Dryden gusts), ``outdoor.landings`` per controller;
+- ``compare``: its own list of controllers on the main starts (:mod:`mirrorbench.flight.compare`:
+  the paper controller's presets, the controllers at equal speed caps);
 - ``replay``: the first ``replay.flights`` main flights re-rendered at full fidelity
   (:mod:`mirrorbench.flight.replay`) to check that the reduced camera finds what the full one would.
 
@@ -96,6 +98,7 @@ class Group:
     params: dict
     frames: str
     variant: str = ""
+    controllers: list | None = None  # None: the experiment's
 
 
 @dataclass
@@ -114,7 +117,7 @@ class LandingExperiment:
 
 
 _TOP = {"name", "description", "scene", "controllers", "landings", "seed", "start", "params", "criteria", "replay",
-        "sensitivity", "outdoor", "quick"}
+        "sensitivity", "outdoor", "compare", "quick"}
 
 
 def _range(v, source, path):
@@ -214,6 +217,11 @@ def load_experiment(path, quick: bool = False) -> LandingExperiment:
         par = apply_overrides(par, {"fidelity.frames": frames})
         groups.append(Group("outdoor", "outdoor", scene_path(out.get("scene", "../scenes/outdoor.toml"), "outdoor.scene"),
                             out.get("landings", 5), _start(out.get("start", {}), src, "outdoor.start."), par, frames))
+    from mirrorbench.flight.compare import compare_group
+
+    cmp = compare_group(data, groups[0], main_params, src)
+    if cmp is not None:
+        groups.append(cmp)
     crit = build(Criteria, data.get("criteria", {}), src, "criteria.")
     rep = build(ReplayConfig, data.get("replay", {}), src, "replay.")
     return LandingExperiment(name=str(data.get("name", p.stem)), description=str(data.get("description", "")),
@@ -249,7 +257,7 @@ def _jobs(exp: LandingExperiment) -> list[dict]:
         for i in range(g.landings):
             start = draw_start(g.start, exp.seed, i)
             seed = exp.seed * 1000 + i
-            for c in exp.controllers:
+            for c in g.controllers or exp.controllers:
                 params = apply_overrides(g.params, {"controller.name": c, **{f"start.{k}": v for k, v in start.items()}})
                 key_src = {"scene": str(g.scene_path.read_bytes().decode()), "params": params, "seed": seed, "code": code}
                 key = hashlib.sha256(json.dumps(key_src, sort_keys=True, default=str).encode()).hexdigest()[:10]
@@ -367,6 +375,7 @@ def run_landing_experiment(path, out=None, quick: bool = False, progress: bool =
     run_info = {"kind": "landing", "experiment": exp.source, "name": exp.name, "quick": quick,
                 "controllers": exp.controllers, "seed": exp.seed, "groups": [
                     {"name": g.name, "variant": g.variant, "environment": g.environment, "scene": str(g.scene_path),
+                     "controllers": g.controllers or exp.controllers,
                      "landings": g.landings, "frames": g.frames, "start": g.start, "params": g.params}
                     for g in exp.groups],
                 "criteria": dataclasses.asdict(exp.criteria), "replay": dataclasses.asdict(exp.replay),

@@ -22,7 +22,7 @@ from mirrorbench.flight.montecarlo import (PAPER_MEAN_ERROR_CM, PAPER_MEAN_TIME_
 from mirrorbench.markers import marker_model
 
 N_BOOT = 10_000
-COLOURS = {"paper": "tab:orange", "paper_text": "tab:brown", "cascade": "tab:blue"}
+COLOURS = {"paper": "tab:orange", "paper_text": "tab:brown", "paper_authors": "tab:red", "cascade": "tab:blue"}
 
 
 @functools.cache
@@ -259,6 +259,9 @@ def write_landing_report(out: Path, exp, runs: pd.DataFrame, replay_rows: pd.Dat
     _atomic_df(sens, out / "sensitivity.csv", "csv")
     outdoor = errors_table(runs[runs["group"] == "outdoor"])
     _atomic_df(outdoor, out / "outdoor.csv", "csv")
+    from mirrorbench.flight.compare import write_compare
+
+    compare_lines = write_compare(out, exp, runs)  # compare_errors.csv, compare_table2.csv, compare_paired.csv
     if not replay_rows.empty:
         _atomic_df(replay_rows, out / "replay.csv", "csv")
     episodes, fs_counts = failsafe_tables(out, exp, runs)
@@ -290,7 +293,7 @@ def write_landing_report(out: Path, exp, runs: pd.DataFrame, replay_rows: pd.Dat
         plots["sensitivity"] = sp
     validated = _write_validated(out, exp, scene, err, main, run_info.get("code_sha256"))
     readme = _readme(out, exp, runs, main, err, t2c, pairs, sens, outdoor, replay_rows, run_info, plots, validated, scene,
-                     episodes, fs_counts)
+                     episodes, fs_counts, compare_lines)
     (out / "README.md").write_text(readme)
     return out / "README.md"
 
@@ -454,7 +457,7 @@ def _write_validated(out: Path, exp, scene, err: pd.DataFrame, main: pd.DataFram
 
 
 def _readme(out, exp, runs, main, err, t2c, pairs, sens, outdoor, replay_rows, run_info, plots, validated, scene,
-            episodes=None, fs_counts=None) -> str:
+            episodes=None, fs_counts=None, compare_lines=None) -> str:
     from mirrorbench.flight.params import FlightParams, flight_params_from_dict
 
     P = flight_params_from_dict(exp.groups[0].params, exp.source)
@@ -582,6 +585,7 @@ def _readme(out, exp, runs, main, err, t2c, pairs, sens, outdoor, replay_rows, r
         if f"fig12_{c}" in plots:
             L.append(f"Median-time landing of `{c}` (Figure 12 style: estimate dots, truth line, phases shaded):\n")
             L.append(f"![fig12 {c}]({plots[f'fig12_{c}'].name})\n")
+    L += compare_lines or []  # the [compare] group (mirrorbench/flight/compare.py)
     L.append("## Fidelity of the reduced camera (replay at full resolution)\n")
     if replay_rows.empty:
         L.append("No flight was replayed (`[replay] flights = 0`).\n")
@@ -663,7 +667,9 @@ def _readme(out, exp, runs, main, err, t2c, pairs, sens, outdoor, replay_rows, r
     L.append("")
     L.append("## Files\n")
     L.append("`runs.csv` / `runs.parquet` (one row per landing), `table2.csv`, `table2_compare.csv`, `errors.csv`, "
-             "`paired.csv`, `sensitivity.csv`, `outdoor.csv`, `replay.csv`, `run.json`, `flights/<id>/` (each landing's "
+             "`paired.csv`, `sensitivity.csv`, `outdoor.csv`, " + ("`compare_errors.csv`, `compare_table2.csv`, `compare_paired.csv`, "
+                                                                   if compare_lines else "")
+             + "`replay.csv`, `run.json`, `flights/<id>/` (each landing's "
              "`flight.parquet`, `summary.json`, `flight_xyz.png`). Rerunning the same command reuses every landing already "
              "flown and rewrites this report.")
     return "\n".join(L) + "\n"
