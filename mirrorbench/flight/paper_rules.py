@@ -35,7 +35,9 @@ Not in the sources: the rate of the authors' loop in flight. It iterates as fast
 runs (djitellopy's frame reader hands back the latest frame, the same one again if no new one came);
 Table 1's 40-86 FPS were measured on a tripod, not in flight. Here one loop iteration is one control
 tick, so the 230 iterations last 230 / control rate: 23 s at the Monte Carlo's 10 Hz, 7.67 s at
-30 Hz. Also not modelled: the authors' ``sleep(0.5)`` sends nothing (the drone keeps the last rc,
+30 Hz. The strategy resets the controller (and so the count) when autonomy starts, as the
+authors' counting starts with their autonomous mode, and after a search, which they do not have.
+Also not modelled: the authors' ``sleep(0.5)`` sends nothing (the drone keeps the last rc,
 descent included), and a move below the SDK's 20 cm is refused by the Tello, which stops their
 script with an exception; here the pause hovers (rc 0) and the move is raised to 20 cm unless
 ``exact_final``.
