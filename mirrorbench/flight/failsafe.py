@@ -183,7 +183,9 @@ class Supervisor:
     ``kill_keys``: bytes any of which, read from ``key_fd``, is the kill key. ``on_event``: the
     strategy's log. Read by the strategy: ``interrupts`` (SIGINT/SIGTERM/SIGHUP counted by the
     Python handler), ``kill`` (None, 'kill_key' or 'second_interrupt'), ``emergency_sent``.
-    ``active``: False once the flight is over (nothing is sent after that)."""
+    ``active``: False once the flight is over (nothing is sent after that). ``on_key_bytes``: None,
+    or a callable given every read from ``key_fd`` (manual flight, :mod:`mirrorbench.flight.manual`:
+    it decodes the keys and answers whether the kill key was among them) instead of ``kill_keys``."""
 
     def __init__(self, chan: CommandChannel, lander: Lander, kill_keys: bytes = b"", key_fd: int | None = None,
                  on_event=None):
@@ -191,6 +193,7 @@ class Supervisor:
         self.kill_keys = bytes(kill_keys or b"")
         self.key_fd = key_fd
         self.on_event = on_event or (lambda text: None)
+        self.on_key_bytes = None  # manual flight: gets every read; returns True when it held the kill key
         self.interrupts = 0
         self.sigints = 0
         self.kill: str | None = None
@@ -323,6 +326,9 @@ class Supervisor:
                         self._wire_signal(signum)
                 elif not data:
                     key_fd = None  # end of input: no more keys
+                elif self.on_key_bytes is not None:
+                    if self.on_key_bytes(data):
+                        self._key()
                 elif self.kill_keys and any(k in data for k in self.kill_keys):
                     self._key()
 

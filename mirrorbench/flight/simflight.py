@@ -32,8 +32,11 @@ def start_pose(scene, start) -> np.ndarray:
     return s.T_world_body(camera_mount(s).T_body_cam)
 
 
-def build_stack(scene, params: FlightParams, seed: int, renderer=None, faults=None, perception_wrapper=None):
-    """(drone, perception, controller, strategy, log) for one simulated landing."""
+def build_stack(scene, params: FlightParams, seed: int, renderer=None, faults=None, perception_wrapper=None,
+                strategy_cls=None, strategy_kw=None):
+    """(drone, perception, controller, strategy, log) for one simulated landing. ``strategy_cls`` /
+    ``strategy_kw``: another strategy class and its extra arguments (manual flight:
+    :class:`~mirrorbench.flight.manual.ManualLanding`)."""
     from mirrorbench.flight.controllers import ViewFootprints, final_height_m, make_controller
     from mirrorbench.flight.dynamics import TelloDynamicsParams
     from mirrorbench.flight.log import FlightLog
@@ -63,9 +66,10 @@ def build_stack(scene, params: FlightParams, seed: int, renderer=None, faults=No
     log = FlightLog()
     footprints = ViewFootprints(scene)
     blind_alt = P.strategy.final_blind_alt_m or final_height_m(scene, scene.marker.side_m / 2, footprints=footprints)
-    strategy = LandingStrategy(drone, perception, controller, P.strategy, log=log, footprints=footprints,
-                               truth=drone.truth, gain_xy_mps=gain_xy, gain_z_mps=gain_z,
-                               final_blind_alt_m=blind_alt, marker_side_m=scene.marker.side_m)
+    strategy = (strategy_cls or LandingStrategy)(drone, perception, controller, P.strategy, log=log,
+                                                  footprints=footprints, truth=drone.truth, gain_xy_mps=gain_xy,
+                                                  gain_z_mps=gain_z, final_blind_alt_m=blind_alt,
+                                                  marker_side_m=scene.marker.side_m, **(strategy_kw or {}))
     return drone, perception, controller, strategy, log
 
 
@@ -76,8 +80,10 @@ def dataclasses_asdict(obj) -> dict:
 
 
 def fly_simulation(scene, params: FlightParams, seed: int, out_dir, renderer=None, faults=None, plot: bool = True,
-                   extra_summary: dict | None = None, perception_wrapper=None) -> dict:
-    """Fly one simulated landing and write its files; returns the summary dict."""
+                   extra_summary: dict | None = None, perception_wrapper=None, strategy_cls=None,
+                   strategy_kw=None) -> dict:
+    """Fly one simulated landing and write its files; returns the summary dict (``strategy_cls``,
+    ``strategy_kw``: see :func:`build_stack`)."""
     from mirrorbench.flight.log import flight_title, landing_summary, plot_flight, write_json, write_parquet
 
     out = Path(out_dir)
@@ -85,7 +91,8 @@ def fly_simulation(scene, params: FlightParams, seed: int, out_dir, renderer=Non
     t_wall = time.perf_counter()
     cpu0 = time.process_time()
     drone, perception, controller, strategy, log = build_stack(scene, params, seed, renderer=renderer, faults=faults,
-                                                               perception_wrapper=perception_wrapper)
+                                                               perception_wrapper=perception_wrapper,
+                                                               strategy_cls=strategy_cls, strategy_kw=strategy_kw)
     try:
         result = strategy.run()
     finally:

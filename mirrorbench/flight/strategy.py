@@ -183,6 +183,7 @@ class LandingStrategy:
     kill_keys, key_fd : the kill key(s) (bytes) and the file descriptor key presses are read from
         (:func:`mirrorbench.flight.failsafe.key_input`); none: no kill key (signals still work).
     """
+    airborne_states, vision_states = AIRBORNE, VISION  # the failsafes' / perception's states (subclasses add theirs)
 
     def __init__(self, drone, perception, controller, params: StrategyParams | None = None, log=None,
                  footprints=None, truth=None, gain_xy_mps: float = 1.0, gain_z_mps: float = 1.0,
@@ -356,18 +357,22 @@ class LandingStrategy:
             return self._abort("no_video")
         self.perception.reset()
         self.controller.reset()
-        if st.h <= P.landed_h_cm:
-            if st.bat < P.takeoff_min_battery_pct:
+        self._start_flight(st)
+
+    def _start_flight(self, st) -> None:
+        """Link, state and video are up: take off when on the ground, else acquire (a seam: manual flight)."""
+        if st.h <= self.P.landed_h_cm:
+            if st.bat < self.P.takeoff_min_battery_pct:
                 return self._abort("low_battery")
             self._set_phase("takeoff")
             self.airborne = True  # from here on every way out lands
-            self._inflight = self.chan.begin("takeoff", P.takeoff_timeout_s)
+            self._inflight = self.chan.begin("takeoff", self.P.takeoff_timeout_s)
             rep = self._inflight.poll()
             if rep is not None:  # a blocking drone: answered already
                 self._inflight = None
                 self._takeoff_reply(rep)
             return  # stays in 'takeoff': the ticks await the reply, climb to approach_height_m, then acquire
-        elif st.bat <= P.land_battery_pct:
+        elif st.bat <= self.P.land_battery_pct:
             self.airborne = True
             self._set_phase("acquire")
             return self._failsafe("low_battery")
@@ -420,7 +425,7 @@ class LandingStrategy:
         if fresh or self.last_frame_t is None:
             self.last_frame_t = t if fresh else (self.last_frame_t or t)
         est = None
-        if fresh and self.phase in VISION:
+        if fresh and self.phase in self.vision_states:
             est = self.perception.estimate(frame, st)
             if est is not None and not np.isfinite(est.p_body_m).all():
                 est = None
@@ -492,7 +497,7 @@ class LandingStrategy:
     def _check_failsafes(self, t: float, st):
         """Returns an rc override (hover) or None; switches to emergency_land when needed."""
         P = self.P
-        if self.phase not in AIRBORNE:
+        if self.phase not in self.airborne_states:
             return None
         if self.supervisor.interrupts:
             self.result.interrupted = True
@@ -709,11 +714,7 @@ class LandingStrategy:
         self._set_phase("landed")
         return ZERO
 
-    def _do_emergency_land(self, ctx, frame, st):
-        return self._do_land(ctx, frame, st)
-
-    def _do_fallback_land(self, ctx, frame, st):
-        return self._do_land(ctx, frame, st)
+    _do_emergency_land = _do_fallback_land = _do_land
 
     def _do_hold(self, ctx, frame, st):
         P = self.P
