@@ -69,6 +69,13 @@ def register(subparsers) -> None:
     p.add_argument("--unvalidated", action="store_true",
                    help="(tello) fly without a validated parameter file (prints a warning; recorded)")
     p.add_argument("--dry-run", action="store_true", help="(tello) connect, stream and detect; no takeoff")
+    p.add_argument("--manual", action="store_true",
+                   help="(sim, tello) start in manual flight from the terminal's keyboard: arrows left/right/"
+                        "forward/back, w/s up/down, a/d yaw left/right (rc 50 while held: until 0.3 s after the "
+                        "last key repeat, 0.6 s after a single press), e take off, q land, l hand over to the "
+                        "autonomous landing (refused, with the reason, while the marker is not in view); during "
+                        "the autonomous landing any of these keys but l takes control back at once. --sim "
+                        "--manual runs in real time (use --frames synthetic or --quick)")
     p.add_argument("--every", type=int, default=10, help="(replay) every N-th processed frame (default 10)")
     p.add_argument("--scale", type=float, default=1.0, help="(replay) camera scale (default 1.0 = 960x720)")
     p.add_argument("--spp", type=int, default=16, help="(replay) samples per pixel (default 16)")
@@ -199,7 +206,12 @@ def _fly_sim(args) -> int:
     print(f"mirrorbench fly: simulating a {params.controller.name} landing (seed {args.seed}, "
           f"{params.fidelity.frames} frames {round(960 * params.fidelity.scale)}x{round(720 * params.fidelity.scale)} "
           f"@ {params.fidelity.spp} spp, {params.fidelity.control_hz:g} Hz) -> {out}", file=sys.stderr)
-    s = fly_simulation(scene, params, args.seed, out)
+    if getattr(args, "manual", False):  # flown from the keyboard (mirrorbench.flight.manual)
+        from mirrorbench.flight.manual import fly_simulation_manual
+
+        s = fly_simulation_manual(scene, params, args.seed, out, kill_key=getattr(args, "kill_key", None))
+    else:
+        s = fly_simulation(scene, params, args.seed, out)
     err = s["landing_error_m"]
     print(f"mirrorbench fly: {'landed' if s['landed'] else 'NOT landed'} ({s['end_reason']})"
           + (f", landing error {100 * err:.1f} cm" if err is not None else "")

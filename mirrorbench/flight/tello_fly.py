@@ -19,6 +19,11 @@ SIGTERM or SIGHUP send ``rc 0 0 0 0`` + ``land`` at once and the flight ends lan
 Ctrl-C sends ``emergency``. These act from a watcher thread, whatever the control loop is
 doing (no command blocks it: replies are polled once per tick).
 
+``--manual`` (:mod:`mirrorbench.flight.manual`) starts in manual flight from the keyboard, as the
+paper flew: arrows and w/s/a/d for rc, ``e`` takeoff, ``q`` land, ``l`` hands over to the
+validated autonomous landing once the marker is seen, any other flying key takes control back.
+The gate applies as without it (the autonomous part is the validated controller).
+
 ``--dry-run`` connects, reads the replies to the read commands, streams video, runs perception
 at 2 Hz and prints its estimates, and never takes off (nothing but ``command``, ``port``, the
 read commands and ``streamon``/``streamoff`` is sent).
@@ -70,8 +75,9 @@ def add_fly_arguments(p) -> None:
     p.add_argument("--dry-run-s", type=float, default=DRY_RUN_S, metavar="S",
                    help=f"(tello) how long a --dry-run streams (default {DRY_RUN_S:g} s)")
     p.add_argument("--kill-key", default="space", metavar="KEY",
-                   help="(tello) the kill switch: this key (space, or one character such as k) sends emergency "
-                        "(motors off) at once; Ctrl-C lands, a second Ctrl-C stops the motors (default space)")
+                   help="(tello; sim --manual) the kill switch: this key (space, or one character such as k; not a "
+                        "--manual key) sends emergency (motors off) at once; Ctrl-C lands, a second Ctrl-C stops "
+                        "the motors (default space)")
 
 
 # --------------------------------------------------------------------------- the gate
@@ -229,6 +235,15 @@ def fly_tello(args) -> int:
     from mirrorbench.flight.failsafe import key_input, kill_key_bytes
 
     kill_keys = kill_key_bytes(getattr(args, "kill_key", None))
+    manual = bool(getattr(args, "manual", False))
+    if manual:  # the keyboard flies: the kill key must not be a flying key, stdin must be a terminal
+        from mirrorbench.flight.keys import check_kill_key, require_terminal
+
+        if getattr(args, "dry_run", False):
+            raise InputError("--manual and --dry-run: a dry run never takes off (drop one)")
+        check_kill_key(kill_keys)
+        if getattr(args, "key_fd", None) is None and getattr(args, "key_source", None) is None:
+            require_terminal()
     scene = _load_scene(getattr(args, "scene", None))
     params, validated, reasons = gate(args.params, scene, bool(getattr(args, "unvalidated", False)),
                                       controller=getattr(args, "controller", None))
@@ -239,7 +254,8 @@ def fly_tello(args) -> int:
     camera, perception, controller, footprints, (gxy, gz) = _stack(scene, params, getattr(args, "controller", None))
     client = _client(args, camera)
     common = {"validated": validated, "validation_reasons": reasons, "params_path": str(args.params),
-              "params_sha256": _sha256(args.params), "host": args.host, "controller": controller.name}
+              "params_sha256": _sha256(args.params), "host": args.host, "controller": controller.name,
+              "manual": manual}
     if getattr(args, "dry_run", False):
         return _dry_run(client, perception, out, common, float(getattr(args, "dry_run_s", None) or DRY_RUN_S))
 
@@ -254,9 +270,13 @@ def fly_tello(args) -> int:
     given_fd = getattr(args, "key_fd", None)  # tests: a pipe to type into
     try:
         with (contextlib.nullcontext(given_fd) if given_fd is not None else key_input()) as key_fd:
-            strategy = LandingStrategy(client, perception, controller, params.strategy, log=log,
-                                       footprints=footprints, truth=None, gain_xy_mps=gxy, gain_z_mps=gz,
-                                       kill_keys=kill_keys, key_fd=key_fd)
+            cls, extra = LandingStrategy, {}
+            if manual:  # flown from the keyboard, handed over to the validated landing with l
+                from mirrorbench.flight.manual import ManualLanding
+
+                cls, extra = ManualLanding, {"keys": getattr(args, "key_source", None)}
+            strategy = cls(client, perception, controller, params.strategy, log=log, footprints=footprints,
+                           truth=None, gain_xy_mps=gxy, gain_z_mps=gz, kill_keys=kill_keys, key_fd=key_fd, **extra)
             result = strategy.run()
     finally:
         client.close()
