@@ -45,7 +45,8 @@ def register(subparsers) -> None:
     mode.add_argument("--tello", action="store_true", help="a real Tello over its SDK (see --params)")
     p.add_argument("--scene", default=None, help=f"scene TOML (default {DEFAULT_SCENE})")
     p.add_argument("--controller", default=None,
-                   help="paper (the authors' flown rules, default), paper_text (the paper's text), cascade (ours)")
+                   help="paper (our first reading of the authors' code, default), paper_authors (their code "
+                        "exactly: flight/paper_rules.py), paper_text (the paper's text), cascade (ours)")
     p.add_argument("--seed", type=int, default=None, help="(sim) seed of everything random in the simulation "
                                                            "(default 0)")
     p.add_argument("--quick", action="store_true",
