@@ -263,25 +263,31 @@ def _slug(s: str) -> str:
     return "".join(ch if ch.isalnum() or ch in "-_" else "_" for ch in s)[:40]
 
 
-def _fly_job(job: dict, flights_dir: Path, pool) -> dict:
+def fly_landing(job: dict, out_dir: Path, pool) -> dict:
+    """Fly landing ``job`` into ``out_dir`` (its files); returns the summary. The serial run and a
+    Dask worker (:mod:`mirrorbench.flight.montecarlo_dask`) both fly through here."""
     from mirrorbench.config.scene import load_scene
     from mirrorbench.flight.camera import flight_scene
     from mirrorbench.flight.params import flight_params_from_dict
     from mirrorbench.flight.simflight import fly_simulation
 
+    g: Group = job["group"]
+    scene = load_scene(g.scene_path)
+    params = flight_params_from_dict(job["params"], job["id"])
+    renderer = pool.get(flight_scene(scene, params.fidelity)) if params.fidelity.frames == "render" else None
+    return fly_simulation(scene, params, job["seed"], out_dir, renderer=renderer,
+                          extra_summary={"landing_id": job["id"], "group": g.name, "variant": g.variant,
+                                         "environment": g.environment})
+
+
+def _fly_job(job: dict, flights_dir: Path, pool) -> dict:
     final = flights_dir / job["id"]
     if (final / "summary.json").is_file():
         return json.loads((final / "summary.json").read_text())
     tmp = flights_dir / (".tmp-" + job["id"])
     if tmp.exists():
         shutil.rmtree(tmp)
-    g: Group = job["group"]
-    scene = load_scene(g.scene_path)
-    params = flight_params_from_dict(job["params"], job["id"])
-    renderer = pool.get(flight_scene(scene, params.fidelity)) if params.fidelity.frames == "render" else None
-    summary = fly_simulation(scene, params, job["seed"], tmp, renderer=renderer,
-                             extra_summary={"landing_id": job["id"], "group": g.name, "variant": g.variant,
-                                            "environment": g.environment})
+    summary = fly_landing(job, tmp, pool)
     if summary.get("end_reason") == "interrupted":  # Ctrl-C: the drone landed; stop, keep nothing half-done
         shutil.rmtree(tmp, ignore_errors=True)
         raise KeyboardInterrupt
@@ -316,29 +322,25 @@ def _f(x) -> float:
 
 
 # ----------------------------------------------------------------------------- run
-def run_landing_experiment(path, out=None, quick: bool = False, progress: bool = True) -> Path:
-    """Fly every landing of the experiment (skipping finished ones), write the report; returns README.md."""
+def progress_note(job: dict, row: dict) -> str:
+    """The progress bar's text for a finished landing."""
+    err = row["landing_error_m"]
+    return (f"{job['group'].name} {job['controller']} #{job['index']}: " + ("landed" if row["landed"] else "NOT landed")
+            + (f" {100 * err:.0f} cm" if math.isfinite(err) else ""))
+
+
+def _fly_serial(jobs: list, order: list, flights: Path, desc: str, progress: bool):
+    """Fly ``jobs`` in ``order`` in this process; ``(rows, walls, fresh)``."""
     from mirrorbench.bench.runner import RendererPool
-    from mirrorbench.dataset.provenance import dataset_code_hash
 
-    exp = load_experiment(path, quick=quick)
-    out = Path(out) if out else Path("reports") / (exp.name + ("_quick" if quick else ""))
-    flights = out / "flights"
     flights.mkdir(parents=True, exist_ok=True)
-    jobs = _jobs(exp)
-    from mirrorbench.flight.params import code_sha256
-
-    code_hash = code_sha256()  # the code these landings are flown with (the validated file records it)
-    t0 = time.perf_counter()
-    load0 = os.getloadavg()
     pool = RendererPool()
     rows, walls = [], []
-    order = sorted(range(len(jobs)), key=lambda k: jobs[k]["group"].frames != "render")  # renders first
     bar = None
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=len(jobs), desc=f"landing {exp.name}", unit="landing")
+        bar = tqdm(total=len(jobs), desc=desc, unit="landing")
     fresh = 0
     try:
         for k in order:
@@ -349,15 +351,41 @@ def run_landing_experiment(path, out=None, quick: bool = False, progress: bool =
             rows.append((k, _row(job, s)))
             walls.append(0.0 if cached else float(s.get("wall_s", 0.0)))
             if bar is not None:
-                r = rows[-1][1]
-                bar.set_postfix_str(f"{job['group'].name} {job['controller']} #{job['index']}: "
-                                    + ("landed" if r["landed"] else "NOT landed")
-                                    + (f" {100 * r['landing_error_m']:.0f} cm" if math.isfinite(r['landing_error_m']) else ""))
+                bar.set_postfix_str(progress_note(job, rows[-1][1]))
                 bar.update(1)
     finally:
         if bar is not None:
             bar.close()
         pool.close()
+    return rows, walls, fresh
+
+
+def run_landing_experiment(path, out=None, quick: bool = False, progress: bool = True, workers: int = 1,
+                           scheduler: str | None = None) -> Path:
+    """Fly every landing of the experiment (skipping finished ones), write the report; returns README.md.
+
+    ``workers`` > 1 or ``scheduler``: the landings not flown yet fly on a Dask cluster
+    (:mod:`mirrorbench.flight.montecarlo_dask`; the same files), and run.json gains ``cluster``."""
+    from mirrorbench.dataset.provenance import dataset_code_hash
+
+    exp = load_experiment(path, quick=quick)
+    out = Path(out) if out else Path("reports") / (exp.name + ("_quick" if quick else ""))
+    flights = out / "flights"
+    jobs = _jobs(exp)
+    from mirrorbench.flight.params import code_sha256
+
+    code_hash = code_sha256()  # the code these landings are flown with (the validated file records it)
+    t0 = time.perf_counter()
+    load0 = os.getloadavg()
+    order = sorted(range(len(jobs)), key=lambda k: jobs[k]["group"].frames != "render")  # renders first
+    cluster_info = None
+    if workers > 1 or scheduler:
+        from mirrorbench.flight.montecarlo_dask import fly_distributed
+
+        rows, walls, fresh, cluster_info = fly_distributed(jobs, order, flights, f"landing {exp.name}", progress,
+                                                           workers=workers, scheduler=scheduler)
+    else:
+        rows, walls, fresh = _fly_serial(jobs, order, flights, f"landing {exp.name}", progress)
     runs = pd.DataFrame([r for _, r in sorted(rows)], columns=list(RUN_COLUMNS))
     _atomic_df(runs, out / "runs.parquet", "parquet")
     _atomic_df(runs, out / "runs.csv", "csv")
@@ -378,7 +406,7 @@ def run_landing_experiment(path, out=None, quick: bool = False, progress: bool =
                 # its id (which hashes this and code_sha256) matches, so nothing stale is reused
                 "dataset_code_hash": dataset_code_hash()[:8], "reuse_stale": False,
                 "machine": {"platform": platform.platform(), "cpus": os.cpu_count(), "python": sys.version.split()[0]},
-                "versions": _versions()}
+                "versions": _versions(), **({"cluster": cluster_info} if cluster_info is not None else {})}
     from mirrorbench.flight.log import write_json
 
     write_json(run_info, out / "run.json")
