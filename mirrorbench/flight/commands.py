@@ -107,6 +107,14 @@ def register(subparsers) -> None:
     q.add_argument("--channel", action="append", default=None, choices=["fb", "lr", "ud"],
                    help="(fit-dynamics) fit only this rc channel (repeatable; default every channel flown)")
     q.add_argument("--no-progress", action="store_true", help="no progress bar")
+    from mirrorbench.dataset.commands import _positive_int  # the same check as render's and run's
+
+    q.add_argument("--workers", type=_positive_int, default=1, metavar="N",
+                   help="worker processes: 1 (default) flies in this process; N > 1 starts a local Dask cluster "
+                        "of N spawned processes (loopback only); with --scheduler, wait for N workers")
+    q.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="fly on the workers of a running Dask scheduler (e.g. tcp://127.0.0.1:8786); workers "
+                        "need the project installed (results come back to this process: no shared disk needed)")
     q.add_argument("--report-only", action="store_true",
                    help="rewrite the report in --out (default reports/<name>/) from its runs.parquet and run.json; "
                         "fly nothing")
@@ -236,14 +244,29 @@ def _landing(args) -> int:
                       ("--velocity", None if args.velocity == "state" else args.velocity)):
         if val:
             return _err(f"{flag} is for `landing fit-dynamics LOG`", "landing")
+    cluster = args.workers > 1 or args.scheduler
+    if cluster and args.report_only:
+        return _err("--workers/--scheduler fly landings; --report-only flies none", "landing")
+    if args.scheduler:
+        from mirrorbench.flight.montecarlo_dask import check_scheduler_address
+
+        check_scheduler_address(args.scheduler)  # before anything is read or written
     if args.report_only:
         out = args.out or str(Path("reports") / (load_experiment(args.experiment, quick=args.quick).name
                                                  + ("_quick" if args.quick else "")))
         readme = rebuild_report(out, args.experiment)
         print(f"mirrorbench landing: report rebuilt -> {readme}", file=sys.stderr)
         return 0
-    readme = run_landing_experiment(args.experiment, out=args.out, quick=args.quick, progress=not args.no_progress)
-    print(f"mirrorbench landing: report -> {readme}", file=sys.stderr)
+    readme = run_landing_experiment(args.experiment, out=args.out, quick=args.quick, progress=not args.no_progress,
+                                    workers=args.workers, scheduler=args.scheduler)
+    where = ""
+    if cluster:
+        import json
+
+        c = json.loads((readme.parent / "run.json").read_text()).get("cluster")
+        where = (f" ({c['workers']} worker(s), {c['tasks']} landing(s) flown there)" if c
+                 else " (every landing was cached)")
+    print(f"mirrorbench landing: report{where} -> {readme}", file=sys.stderr)
     return 0
 
 
@@ -258,6 +281,8 @@ def _fit_dynamics(args) -> int:
         return _err("`landing fit-dynamics` needs LOG (a flight.parquet, emulator.parquet or Tello CSV log)", "landing")
     if args.quick or args.report_only:
         return _err("--quick and --report-only are for the Monte Carlo, not fit-dynamics", "landing")
+    if args.workers > 1 or args.scheduler:
+        return _err("--workers and --scheduler are for the Monte Carlo, not fit-dynamics", "landing")
     columns = {}
     for spec_ in args.column:
         name, sep, header = spec_.partition("=")
