@@ -475,11 +475,22 @@ def _atomic_df(df: pd.DataFrame, path: Path, kind: str) -> None:
 
 
 def _versions() -> dict:
+    from importlib import metadata
+
     out = {}
-    for mod in ("mirrorbench", "numpy", "cv2", "pandas", "mitsuba", "drjit"):
+    for mod in ("mirrorbench", "numpy", "cv2", "pandas"):
         try:
             m = __import__(mod)
             out[mod] = getattr(m, "__version__", "?")
         except Exception:  # noqa: BLE001 - version report only
+            out[mod] = None
+    # Mitsuba and Dr.Jit from their metadata: importing them here (not through render.variant's
+    # choose_variant, which points Dr.Jit at a libLLVM >= 17 first) bound Dr.Jit to the system's
+    # libLLVM-15, whose code generator aborts ("Cannot select: fmaximum") on the next rendered
+    # landing in this process
+    for mod in ("mitsuba", "drjit"):
+        try:
+            out[mod] = metadata.version(mod)
+        except metadata.PackageNotFoundError:
             out[mod] = None
     return out
