@@ -115,6 +115,10 @@ def _fly_task(job: dict, expect: dict, code: str) -> dict:
     bad = _mismatch(expect, fp)
     if bad:
         raise WorkerMismatchError(f"{where} differs from the client: " + "; ".join(bad))
+    import cv2  # OpenCV's threads as Dr.Jit's: this worker's share of its host's cores (measured here:
+    # 2 workers x 2 OpenCV threads on 2 cores cost ~20 % more CPU per landing than 2 x 1)
+    if cv2.getNumThreads() != st.drjit_threads:
+        cv2.setNumThreads(st.drjit_threads)
     fidelity = flight_params_from_dict(job["params"], job["id"]).fidelity
     with tempfile.TemporaryDirectory(prefix="mirrorbench-landing-") as td:
         tmp = Path(td) / (".tmp-" + job["id"])  # the serial run's name for the folder being flown
