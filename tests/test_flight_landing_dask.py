@@ -5,7 +5,6 @@ The experiment is test_flight_landing's (synthetic frames, seconds a landing); n
 
 import json
 import socket
-import threading
 import time
 from collections import Counter
 from pathlib import Path
@@ -56,7 +55,7 @@ def test_workers_write_the_serial_files(tmp_path):
     info = json.loads((b / "run.json").read_text())
     assert info["landings_flown_now"] == 2
     assert info["cluster"]["tasks"] == 2 and info["cluster"]["workers"] == 2
-    assert info["cluster"]["worker_processes_used"] == 2  # one landing each: they flew side by side
+    assert info["cluster"]["workers_used"] == 2  # one landing each: they flew side by side
     assert info["cluster"]["resources"] == {"render": 1}
     assert "cluster" not in json.loads((a / "run.json").read_text())
 
@@ -92,14 +91,18 @@ def test_workers_write_the_serial_files(tmp_path):
 
 @pytest.fixture
 def inprocess_cluster():
-    """A scheduler and one 2-thread worker in this process (so a test can patch what tasks run)."""
-    from distributed import LocalCluster
+    """A scheduler and workers in this process (so that a test can patch what the tasks run):
+    ``start({"a": {"render": 1}, "b": None})`` -> the scheduler's address."""
+    from distributed import Scheduler, SpecCluster, Worker
 
     clusters = []
 
-    def start(resources):
-        c = LocalCluster(n_workers=1, threads_per_worker=2, processes=False, host="127.0.0.1", protocol="tcp",
-                         dashboard_address=None, resources=resources)
+    def start(workers: dict):
+        spec = {name: {"cls": Worker, "options": {"nthreads": 2, "host": "127.0.0.1", "name": name,
+                                                  **({"resources": res} if res else {})}}
+                for name, res in workers.items()}
+        c = SpecCluster(workers=spec, scheduler={"cls": Scheduler, "options": {"host": "127.0.0.1",
+                                                                               "dashboard_address": None}})
         clusters.append(c)
         return c.scheduler_address
 
@@ -115,33 +118,28 @@ def test_scheduler_retries_once_then_names_the_failed_landing(tmp_path, capsys, 
     out = tmp_path / "report"
     bad, flaky = sorted(_ids(exp))
     real = montecarlo.fly_landing
-    calls, lock, active, peak = Counter(), threading.Lock(), [0], [0]
+    calls, on = Counter(), Counter()
 
     def fly(job, out_dir, pool):
-        with lock:
-            calls[job["id"]] += 1
-            active[0] += 1
-            peak[0] = max(peak[0], active[0])
-            n = calls[job["id"]]
-        try:
-            time.sleep(0.5)
-            if job["id"] == bad or n == 1:
-                (Path(out_dir) / "flight.parquet").parent.mkdir(parents=True, exist_ok=True)
-                (Path(out_dir) / "flight.parquet").write_bytes(b"half")  # a half-written flight
-                raise RuntimeError(f"injected failure {n}")
-            return real(job, out_dir, pool)
-        finally:
-            with lock:
-                active[0] -= 1
+        from distributed import get_worker
+
+        calls[job["id"]] += 1
+        on[get_worker().name] += 1
+        time.sleep(0.2)
+        if job["id"] == bad or calls[job["id"]] == 1:
+            (Path(out_dir) / "flight.parquet").parent.mkdir(parents=True, exist_ok=True)
+            (Path(out_dir) / "flight.parquet").write_bytes(b"half")  # a half-written flight
+            raise RuntimeError(f"injected failure {calls[job['id']]}")
+        return real(job, out_dir, pool)
 
     monkeypatch.setattr(montecarlo, "fly_landing", fly)
-    addr = inprocess_cluster({"render": 1})
+    addr = inprocess_cluster({"a": {"render": 1}, "b": None})
     assert main(["landing", str(exp), "--out", str(out), "--no-progress", "--scheduler", addr]) == 2
     err = capsys.readouterr().err
     assert f"{bad}: RuntimeError: injected failure 2" in err and "1 of 2 landing(s) failed" in err
     assert flaky not in err
     assert calls == {bad: 2, flaky: 2}      # retries=1: each tried twice
-    assert peak[0] == 1                     # one landing at a time: the worker has 2 threads but 1 "render"
+    assert on == {"a": 4}                   # resources={"render": 1}: never on b, which declares none
     flights = out / "flights"
     assert sorted(p.name for p in flights.iterdir()) == [flaky]  # nothing half-written, no temporaries
     assert (flights / flaky / "summary.json").is_file()
@@ -150,7 +148,7 @@ def test_scheduler_retries_once_then_names_the_failed_landing(tmp_path, capsys, 
 
     # rerun on a cluster that declares no resource: only the failed landing is submitted, and runs
     monkeypatch.setattr(montecarlo, "fly_landing", real)
-    addr = inprocess_cluster(None)
+    addr = inprocess_cluster({"c": None})
     assert main(["landing", str(exp), "--out", str(out), "--no-progress", "--scheduler", addr]) == 0
     info = json.loads((out / "run.json").read_text())
     assert info["cluster"]["tasks"] == 1 and info["cluster"]["resources"] == {}

@@ -115,21 +115,22 @@ def _fly_task(job: dict, expect: dict, code: str) -> dict:
     bad = _mismatch(expect, fp)
     if bad:
         raise WorkerMismatchError(f"{where} differs from the client: " + "; ".join(bad))
-    import cv2  # OpenCV's threads as Dr.Jit's: this worker's share of its host's cores (measured here:
-    # 2 workers x 2 OpenCV threads on 2 cores cost ~20 % more CPU per landing than 2 x 1)
-    if cv2.getNumThreads() != st.drjit_threads:
-        cv2.setNumThreads(st.drjit_threads)
+    from distributed import get_worker
+
     fidelity = flight_params_from_dict(job["params"], job["id"]).fidelity
-    with tempfile.TemporaryDirectory(prefix="mirrorbench-landing-") as td:
+    # One landing at a time per process, whatever the worker's thread count: the Mitsuba scene is
+    # one per process and the flight plot is drawn with pyplot (not thread-safe)
+    with st.lock, tempfile.TemporaryDirectory(prefix="mirrorbench-landing-") as td:
+        import cv2  # OpenCV's threads as Dr.Jit's: this worker's share of its host's cores (on this shared
+        # 2-core box, 2 workers x 2 OpenCV threads took ~20 % more CPU per landing than 2 x 1)
+        if cv2.getNumThreads() != st.drjit_threads:
+            cv2.setNumThreads(st.drjit_threads)
         tmp = Path(td) / (".tmp-" + job["id"])  # the serial run's name for the folder being flown
-        if fidelity.frames == "render":  # one live Mitsuba scene per process: one rendered landing at a time
-            with st.lock:  # Dr.Jit threads as for a dataset: bit-identical for any count at a power-of-two spp
-                set_render_threads(st.drjit_threads if _pow2(fidelity.spp) else 1)
-                summary = fly_landing(job, tmp, st.cache)
-        else:
-            summary = fly_landing(job, tmp, None)
+        if fidelity.frames == "render":  # Dr.Jit threads as for a dataset: bit-identical at a power-of-two spp
+            set_render_threads(st.drjit_threads if _pow2(fidelity.spp) else 1)
+        summary = fly_landing(job, tmp, st.cache)
         files = {p.relative_to(tmp).as_posix(): p.read_bytes() for p in sorted(tmp.rglob("*")) if p.is_file()}
-    return {"files": files, "summary": summary, "host": platform.node(), "pid": os.getpid()}
+    return {"files": files, "summary": summary, "worker": get_worker().address}
 
 
 # --------------------------------------------------------------------------- client side
@@ -216,7 +217,7 @@ def _fly_on_cluster(jobs, todo, flights, workers, scheduler, done, bar, error_te
                                 resources=resources, priority=len(todo) - rank,
                                 key=f"mirrorbench-landing-{jobs[k]['id']}-{uuid.uuid4().hex[:8]}")
             futures[fut] = k
-        failed, hosts = {}, set()
+        failed, used = {}, set()
         try:
             with client.as_current():  # as_completed finds its client there (the session's is not the default)
                 finished = as_completed(list(futures))
@@ -228,7 +229,7 @@ def _fly_on_cluster(jobs, todo, flights, workers, scheduler, done, bar, error_te
                     if res["summary"].get("end_reason") == "interrupted":
                         raise KeyboardInterrupt
                     install_flight(flights, lid, res["files"])
-                    hosts.add((res["host"], res["pid"]))
+                    used.add(res["worker"])
                     done(k, res["summary"], True)
                     continue
                 exc = fut.exception() if fut.status == "error" else None
@@ -247,5 +248,5 @@ def _fly_on_cluster(jobs, todo, flights, workers, scheduler, done, bar, error_te
                              f"the other {len(todo) - len(failed)} are kept in {flights}, no report written "
                              f"(rerun the same command to retry the failed ones):\n{lines}", failed)
     return {"workers": n_workers, "scheduler": scheduler or "local", "tasks": len(todo),
-            "resources": resources or {}, "worker_processes_used": len(hosts),
+            "resources": resources or {}, "workers_used": len(used),
             "wall_s": time.perf_counter() - t0}
