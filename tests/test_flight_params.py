@@ -83,3 +83,39 @@ def test_flight_params_errors_name_the_field():
         from mirrorbench.flight.wind import WindModel
 
         WindModel(flight_params_from_dict({"wind": {"preset": "hurricane"}}).wind)
+
+
+def _flight_imports(path):
+    """flight/ modules a source file imports (at module level or inside functions), by AST."""
+    import ast
+
+    out = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        names = []
+        if isinstance(node, ast.ImportFrom) and node.module:
+            names = [node.module] + [f"{node.module}.{a.name}" for a in node.names]
+        elif isinstance(node, ast.Import):
+            names = [a.name for a in node.names]
+        for n in names:
+            parts = n.split(".")
+            if parts[:2] == ["mirrorbench", "flight"] and len(parts) >= 3:
+                out.add(f"flight/{parts[2]}.py")
+    return out
+
+
+def test_every_flight_module_is_classified_and_validated_code_imports_only_validated_flight_code():
+    """A new flight/ module must be put in VALIDATED_CODE or NOT_VALIDATED_FLIGHT_CODE (with a
+    reason); a validated module may import from flight/ only validated modules and the logger,
+    else a change to code a real flight runs would not change the code hash the gate checks."""
+    from pathlib import Path
+
+    pkg = Path(fp.__file__).resolve().parents[1]
+    files = {f"flight/{p.name}" for p in (pkg / "flight").glob("*.py")}
+    validated = {c for c in fp.VALIDATED_CODE if c.startswith("flight/")}
+    unvalidated = set(fp.NOT_VALIDATED_FLIGHT_CODE)
+    assert not validated & unvalidated
+    assert files == validated | unvalidated, (files - validated - unvalidated, (validated | unvalidated) - files)
+    allowed = validated | {"flight/log.py", "flight/__init__.py"}
+    for f in sorted(validated):
+        bad = {m for m in _flight_imports(pkg / f) if (pkg / m).is_file()} - allowed
+        assert not bad, f"{f} imports unvalidated {sorted(bad)}"

@@ -47,6 +47,8 @@ import numpy as np
 from mirrorbench.atomic_io import atomic_write
 from mirrorbench.errors import ConfigError, InputError
 from mirrorbench.flight import sdk
+# the scene loader lives with the validated flight code (fly --tello loads its scene through it)
+from mirrorbench.flight.params import DEFAULT_SCENE, load_scene_or_default  # noqa: F401
 from mirrorbench.markers import marker_model
 from mirrorbench.optics import camera_model
 
@@ -782,23 +784,6 @@ class TelloEmulator:
 
 
 # --------------------------------------------------------------------------- construction
-DEFAULT_SCENE = "scenes/table1_indoor.toml"
-
-
-def load_scene_or_default(path=None, overrides=None):
-    """The scene TOML at ``path``; without one, ``scenes/table1_indoor.toml`` in the working
-    directory, else the copy in this checkout. ``overrides``: ``{dotted.key: value}``."""
-    from mirrorbench.config.scene import load_scene
-
-    if path is None:
-        for cand in (Path.cwd() / DEFAULT_SCENE, Path(__file__).resolve().parents[2] / DEFAULT_SCENE):
-            if cand.is_file():
-                path = cand
-                break
-        else:
-            raise InputError(f"no --scene given and no {DEFAULT_SCENE} here or in the checkout")
-    sc = load_scene(path)
-    return sc.with_overrides(dict(overrides)) if overrides else sc
 
 
 # --------------------------------------------------------------------------- the vehicle

@@ -234,7 +234,7 @@ class ManualLanding(LandingStrategy):
             if rep is None:
                 return NO_RC
             self._inflight = None
-            self._takeoff_done(rep)
+            self._takeoff_reply(rep)
             if self.phase == "emergency_land":
                 return self._land_step()
             if self.phase != "manual" or not self.airborne:
@@ -246,20 +246,10 @@ class ManualLanding(LandingStrategy):
             return NO_RC
         return self.held.rc(ctx.t_s)
 
-    def _takeoff_done(self, rep) -> None:
-        """ok: fly. No reply: it may have flown -- land. Refused: on the ground still (or land if up)."""
-        P = self.P
-        self._note_reply("takeoff", rep)
-        if rep.ok:
-            self._say("airborne: fly until the marker is in view, then l")
-            return
-        if rep.timed_out:
-            self._event("reply_lost:takeoff")
-            return self._failsafe("reply_lost:takeoff")
-        st = self.drone.state()
-        if st is not None and st.age_s < P.state_stale_land_s and st.h > P.landed_h_cm:
-            return self._failsafe("takeoff_error:" + rep.text)
-        self.airborne = False
+    def _takeoff_ok(self) -> None:
+        self._say("airborne: fly until the marker is in view, then l")
+
+    def _takeoff_refused(self, rep) -> None:
         self._say(f"take-off refused by the drone: {rep.text}")
 
     def _send_rc(self, rc) -> None:

@@ -39,7 +39,7 @@ from pathlib import Path
 
 from mirrorbench.atomic_io import atomic_write_text
 from mirrorbench.config.schema import build, spec, to_dict
-from mirrorbench.errors import ConfigError
+from mirrorbench.errors import ConfigError, InputError
 from mirrorbench.flight.camera import CameraLoopConfig
 from mirrorbench.flight.controllers import CONTROLLERS, CascadeParams, PaperParams
 from mirrorbench.flight.dynamics import TelloDynamicsParams
@@ -52,11 +52,32 @@ FORMAT = "mirrorbench-validated-flight-params"
 FORMAT_VERSION = 1
 #: The HMAC key of the signature. Public by design (see the module docstring).
 SIGNING_KEY = b"mirrorbench/flight/validated_params/v1"
-#: Source that determines how a landing flies: the flight code, perception and the rig models.
+#: Source that determines how a landing flies: the flight code, perception and the rig models
+#: (a real flight's code path -- fly --tello, --manual, the djitellopy adapter -- and the simulation
+#: that validated it).
 VALIDATED_CODE = ("flight/drone.py", "flight/perception.py", "flight/controllers.py", "flight/strategy.py",
                   "flight/params.py", "flight/dynamics.py", "flight/wind.py", "flight/camera.py", "flight/sim.py",
                   "detect", "pose", "optics", "markers", "calib/imu.py", "config", "transforms.py",
-                  "flight/sdk.py", "flight/tello_client.py", "flight/tello_fly.py", "flight/failsafe.py")
+                  "flight/sdk.py", "flight/tello_client.py", "flight/tello_fly.py", "flight/failsafe.py",
+                  "flight/paper_rules.py", "flight/manual.py", "flight/keys.py", "flight/djitellopy_drone.py",
+                  "flight/simflight.py")
+#: flight/ modules that do not decide how a landing flies (each with why); every flight/ module is in
+#: one of the two lists (tests/test_flight_params.py), so a new module must be classified.
+NOT_VALIDATED_FLIGHT_CODE = {
+    "flight/__init__.py": "lazy re-exports only",
+    "flight/commands.py": "argument parsing; fly --tello's options are checked by the gate in tello_fly.py",
+    "flight/log.py": "writes logs and plots of a flight, decides nothing",
+    "flight/episodes.py": "counts failsafe episodes in finished logs (report)",
+    "flight/montecarlo.py": "schedules the validating landings; each flies through simflight.py",
+    "flight/montecarlo_dask.py": "the same on Dask workers (bit-identical to the serial run, tested)",
+    "flight/compare.py": "a Monte Carlo group and its report section",
+    "flight/report.py": "the Monte Carlo's report",
+    "flight/replay.py": "re-renders finished flights at full fidelity (report)",
+    "flight/rcfit.py": "fits dynamics to logs; its output is a TOML a person may put into the params",
+    "flight/rclog.py": "reads logs for the fit",
+    "flight/emulator.py": "the SDK emulator (tests, tello-sim), not on a real flight's path",
+    "flight/sdk_commands.py": "the tello-sim command line",
+}
 
 
 @dataclass(frozen=True)
@@ -101,6 +122,26 @@ class FlightParams:
 def flight_params_from_dict(data: dict | None, source: str = "<dict>") -> FlightParams:
     """Validate a (partial) FlightParams table tree."""
     return build(FlightParams, data or {}, source)
+
+
+# ----------------------------------------------------------------------------- scene
+DEFAULT_SCENE = "scenes/table1_indoor.toml"
+
+
+def load_scene_or_default(path=None, overrides=None):
+    """The scene TOML at ``path``; without one, ``scenes/table1_indoor.toml`` in the working
+    directory, else the copy in this checkout. ``overrides``: ``{dotted.key: value}``."""
+    from mirrorbench.config.scene import load_scene
+
+    if path is None:
+        for cand in (Path.cwd() / DEFAULT_SCENE, Path(__file__).resolve().parents[2] / DEFAULT_SCENE):
+            if cand.is_file():
+                path = cand
+                break
+        else:
+            raise InputError(f"no --scene given and no {DEFAULT_SCENE} here or in the checkout")
+    sc = load_scene(path)
+    return sc.with_overrides(dict(overrides)) if overrides else sc
 
 
 # ----------------------------------------------------------------------------- hashes

@@ -395,7 +395,7 @@ class LandingStrategy:
         P = self.P
         self._note_reply("takeoff", rep)
         if rep.ok:
-            return
+            return self._takeoff_ok()
         if rep.timed_out:
             self._event("reply_lost:takeoff")
             return self._failsafe("reply_lost:takeoff")
@@ -403,6 +403,13 @@ class LandingStrategy:
         if st is not None and st.age_s < P.state_stale_land_s and st.h > P.landed_h_cm:
             return self._failsafe("takeoff_error:" + rep.text)
         self.airborne = False
+        return self._takeoff_refused(rep)
+
+    def _takeoff_ok(self) -> None:
+        """Take-off confirmed (hook: the manual mode says so)."""
+
+    def _takeoff_refused(self, rep) -> None:
+        """The drone refused take-off and is on the ground (hook: the manual mode stays on the ground)."""
         return self._abort("takeoff_error:" + rep.text)
 
     def _abort(self, reason: str) -> None:

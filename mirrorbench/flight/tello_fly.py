@@ -188,7 +188,7 @@ def _stack(scene, params, controller_name: str | None):
 
 
 def _load_scene(path):
-    from mirrorbench.flight.emulator import load_scene_or_default
+    from mirrorbench.flight.params import load_scene_or_default
 
     return load_scene_or_default(path)
 
