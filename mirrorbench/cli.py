@@ -19,6 +19,7 @@ COMMAND_MODULES = (
     "mirrorbench.calib.commands",     # calibrate
     "mirrorbench.flight.commands",    # fly, landing
     "mirrorbench.flight.sdk_commands",  # tello-sim
+    "mirrorbench.design.commands",    # design
 )
 
 

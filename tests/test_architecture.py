@@ -20,7 +20,7 @@ PKG = Path(mirrorbench.__file__).resolve().parent
 #: Stage ranks. Base modules (errors, transforms, colour, the package itself) come first; the
 #: command-line entry point imports everything.
 STAGES = ("config", "optics", "markers", "render", "sensor", "dataset", "detect", "pose", "calib",
-          "bench", "flight")
+          "bench", "flight", "design")
 BASE = {"errors", "transforms", "colour", "lazy_api", "atomic_io", "source_hash", "__init__"}
 TOP = {"cli"}
 

@@ -10,7 +10,7 @@ from mirrorbench.bench.experiment import load_experiment, point_scene
 
 EXPERIMENTS = Path(__file__).resolve().parents[1] / "experiments"
 #: Experiments with their own command (and loader) rather than ``mirrorbench run``.
-OWN_LOADER = {"calibration.toml", "landing.toml"}
+OWN_LOADER = {"calibration.toml", "landing.toml", "design.toml"}
 
 
 @pytest.mark.parametrize("path", sorted(p for p in EXPERIMENTS.glob("*.toml") if p.name not in OWN_LOADER),
