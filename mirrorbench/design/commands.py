@@ -158,7 +158,8 @@ def run_design(space, out: Path, trials=None, render_top=None, workers=1, seed=N
                  f"pitch {r['camera_pitch_deg']:.1f} deg, {r['height_m']:.2f} m, mirror {r['mirror_length_m'] * 1000:.0f} x "
                  f"{r['mirror_width_m'] * 1000:.0f} mm, marker {r['outer_marker_m'] * 100:.1f} cm {r['dictionary']}; "
                  f"blind {r['blind_spot_m']:.2f} m, range {r['range_50_m']:.1f} / {r['range_90_m']:.1f} m, "
-                 f"pose {r['pose_error_cm']:.2f} cm, no marker {r['no_marker_frac']:.2f}")
+                 f"pose {r['pose_error_cm']:.2f} cm, no marker {r['no_marker_frac']:.2f}"
+                 + ("" if imgs or not frames else "\n(no frames: the renderer draws only the nested DICT_5X5_50 marker)"))
         plots.design_sheet(r, cf, cr, imgs, out / f"sheet_{did}.png", title)
     t_sheets = time.perf_counter() - t2
     timings = {"fast_s": t_fast, "rendered_s": t_ren, "sheets_s": t_sheets, "workers": workers, "seed": seed}

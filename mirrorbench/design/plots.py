@@ -44,7 +44,7 @@ def pareto_plot(trials, path, title=""):
             ax.scatter(nop["blind_spot_m"], nop[ycol], s=40, marker="x", c="tab:red", zorder=3,
                        label="front, no top-view pose at a touchdown height")
         for _, r in front.iterrows():
-            if r.get("rendered_id"):
+            if isinstance(r.get("rendered_id"), str):
                 ax.annotate(r["rendered_id"], (r["blind_spot_m"], r[ycol]), fontsize=7, xytext=(4, 4),
                             textcoords="offset points")
         ax.scatter(paper["blind_spot_m"], paper[ycol], label="the paper's rig", **PAPER_STYLE)
@@ -111,8 +111,9 @@ def design_sheet(row, curves_fast, curves_rendered, frames, path, title):
         ax.plot(d, curves_fast[f"p_{key}"], color=colour, lw=1.6, label=f"predicted rate, {key}")
         ax.fill_between(d, curves_fast[f"p_{key}_lo"], curves_fast[f"p_{key}_hi"], color=colour, alpha=0.15)
     if curves_rendered is not None and len(curves_rendered):
-        c = curves_rendered
         for key, colour in (("forward", "tab:green"), ("top", "tab:blue")):
+            # only where the ground truth has the outer marker in that view, or a part was found there
+            c = curves_rendered[(curves_rendered[f"n_outer_in_{key}"] > 0) | (curves_rendered[f"k_{key}"] > 0)]
             r = c[f"rate_{key}"].to_numpy(float)
             err = np.vstack([r - c[f"rate_{key}_lo"].to_numpy(float), c[f"rate_{key}_hi"].to_numpy(float) - r])
             ax.errorbar(c["distance_m"], r, yerr=err, fmt="s", ms=4, color=colour, mfc="white", capsize=2,

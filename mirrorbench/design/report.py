@@ -195,7 +195,7 @@ def write_readme(out: Path, space, ctx, trials, pairs, timings: dict, command: s
     L += ["", "## Pareto front (optics level)", "", "![pareto](pareto.png)", ""]
     cols = ["design_id", "mirror_tilt_deg", "camera_pitch_deg", "height_m", "mirror_length_m", "mirror_width_m",
             "outer_marker_m", "dictionary", "blind_spot_m", "range_50_m", "range_90_m", "pose_error_cm", "no_marker_frac"]
-    L += _table(front.head(25), cols)
+    L += _table(front.head(25), cols, nd=3)
     if len(front) > 25:
         L += ["", f"({len(front) - 25} more in `pareto.csv`.)"]
     if pairs is not None and len(pairs):
@@ -207,6 +207,7 @@ def write_readme(out: Path, space, ctx, trials, pairs, timings: dict, command: s
                             "range_50_fast", "range_50_rendered", "range_50_agrees", "range_90_fast", "range_90_rendered",
                             "range_90_agrees", "pose_error_fast", "pose_error_rendered"])
         L += [""] + [_disagreement(p) for _, p in pairs.iterrows()]
+        L += [""] + _summary(pairs)
     L += ["", "## Design sheets", ""]
     L += [f"- [`{p.name}`]({p.name})" for p in sorted(out.glob("sheet_*.png"))]
     L += ["", "## Files", "",
@@ -215,6 +216,35 @@ def write_readme(out: Path, space, ctx, trials, pairs, timings: dict, command: s
           "- `pareto.png`, `fast_vs_rendered.png`, `sheet_*.png`.", "",
           f"Reproduce: `{command}`."]
     atomic_write_text(out / "README.md", "\n".join(L) + "\n")
+
+
+def _summary(pairs) -> list[str]:
+    """What the rendered level says about the optics level, in numbers."""
+    out = []
+    for q in ("50", "90"):
+        f, r = pairs[f"range_{q}_fast"].to_numpy(float), pairs[f"range_{q}_rendered"].to_numpy(float)
+        ok = np.isfinite(f) & np.isfinite(r) & (f > 0) & (r > 0)
+        if ok.any():
+            ratio = r[ok] / f[ok]
+            out.append(f"- Forward range at rate 0.{q[0]}: rendered / predicted = {np.median(ratio):.2f} (median of "
+                       f"{int(ok.sum())} designs, {ratio.min():.2f}-{ratio.max():.2f}); the predicted interval holds the "
+                       f"rendered value in {int(pairs[f'range_{q}_agrees'].sum())} of {len(pairs)}.")
+    if out and np.nanmedian(pairs["range_50_rendered"] / pairs["range_50_fast"]) < 0.8:
+        out.append("  The optics level is too optimistic about a marker lying flat in the forward view: the stream's "
+                   "limits were measured face-on and at 45 deg (foreshortening c = 0.71), while a floor marker a few "
+                   "metres ahead is seen at c ~ 0.2-0.4, where the size threshold (held at its 45 deg value) is too "
+                   "lenient; the rendered ranges are the ones to trust, the ranking of designs by the optics level "
+                   "is what it is good for. Not tuned to the renders.")
+    g = pairs["blind_spot_agrees"]
+    out.append(f"- Detection gap (the blind spot a marker really has): predicted within one sweep step of the rendered "
+               f"gap in {int(g.sum())} of {len(pairs)} designs (steps in `blind_step_m`: the sweep is coarse beyond 3 m).")
+    pr = pairs["pose_error_ratio"].to_numpy(float)
+    pr = pr[np.isfinite(pr)]
+    if len(pr):
+        out.append(f"- Top-view pose error: rendered / predicted = {np.median(pr):.1f} (median, {pr.min():.1f}-{pr.max():.1f}): "
+                   "the first-order corner-noise model ranks designs, it underestimates the error.")
+    out.append("- `no_marker_frac` is not rendered (it needs the whole landing: `mirrorbench landing`).")
+    return out
 
 
 def _disagreement(p) -> str:
