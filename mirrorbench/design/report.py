@@ -233,8 +233,8 @@ def _summary(pairs) -> list[str]:
         out.append("  The optics level is too optimistic about a marker lying flat in the forward view: the stream's "
                    "limits were measured face-on and at 45 deg (foreshortening c = 0.71), while a floor marker a few "
                    "metres ahead is seen at c ~ 0.2-0.4, where the size threshold (held at its 45 deg value) is too "
-                   "lenient; the rendered ranges are the ones to trust, the ranking of designs by the optics level "
-                   "is what it is good for. Not tuned to the renders.")
+                   "lenient. Trust the rendered ranges; use the optics level to compare designs, and check its "
+                   "ordering by rendering the ones you consider. Not tuned to the renders.")
     g = pairs["blind_spot_agrees"]
     out.append(f"- Detection gap (the blind spot a marker really has): predicted within one sweep step of the rendered "
                f"gap in {int(g.sum())} of {len(pairs)} designs (steps in `blind_step_m`: the sweep is coarse beyond 3 m).")
