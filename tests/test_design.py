@@ -227,3 +227,25 @@ def test_pareto_mask_keeps_exactly_the_non_dominated_feasible_rows():
             row(0, 20, 0.1, 0.0, feasible=False),             # dominates all, but infeasible
             row(0.5, 5, math.nan, 0.2)]                       # no pose: the penalty, not dominated (n 0.2)
     assert pareto_mask(rows).tolist() == [False, True, True, False, True]
+
+
+# ----------------------------------------------------------------------------- rebuild from the tables
+def test_report_rebuilds_the_folder_from_run_json_and_the_parquet_tables(fast_run, tmp_path, monkeypatch):
+    """`mirrorbench report DIR` on run.json + *.parquet alone (no renderer, no design file) writes
+    the same README, CSVs and PNGs as `mirrorbench design`."""
+    import json
+    import shutil
+
+    _p, out = fast_run
+    info = json.loads((out / "run.json").read_text())
+    assert info["kind"] == "design" and info["reuse_stale"] is False and len(info["dataset_code_hash"]) == 8
+    for p in [out / "run.json", *out.glob("*.parquet")]:
+        shutil.copy2(p, tmp_path / p.name)
+    import mirrorbench.render.renderer as renderer
+
+    monkeypatch.setattr(renderer.Renderer, "__init__", lambda *a, **k: (_ for _ in ()).throw(AssertionError("rendered")))
+    assert main(["report", str(tmp_path)]) == 0
+    made = [p for p in out.iterdir() if p.suffix in (".md", ".csv", ".png")]
+    assert {"README.md", "trials.csv", "pareto.csv", "pareto.png", "sheet_paper_rig.png"} <= {p.name for p in made}
+    for p in made:
+        assert (tmp_path / p.name).read_bytes() == p.read_bytes(), p.name

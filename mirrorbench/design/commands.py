@@ -2,7 +2,9 @@
 
 The design file is validated whole before anything runs; the outputs are written into a staging
 folder next to ``--out`` and moved into place only when everything is done (a failure leaves the
-previous report as it was).
+previous report as it was). The run writes its result tables (``*.parquet``) and ``run.json``
+first, then every derived file from them alone (:func:`mirrorbench.design.report.rebuild`, which
+``mirrorbench report DIR`` runs too: kind ``design``).
 """
 
 from __future__ import annotations
@@ -18,6 +20,9 @@ from pathlib import Path
 
 
 def register(subparsers) -> None:
+    from mirrorbench.bench.report import REBUILDERS
+
+    REBUILDERS["design"] = _rebuild_design  # `mirrorbench report reports/design`
     p = subparsers.add_parser(
         "design", help="search mirror, camera pitch, height and marker designs for blind spot, range, pose error",
         description="Multi-objective design search (optuna NSGA-II, seeded) over the design file's variables, "
@@ -66,8 +71,15 @@ def _design(args) -> int:
 
 
 #: What this command writes: a previous run's outputs that this run did not make are removed.
-OUTPUT_NAMES = ("trials.csv", "pareto.csv", "README.md", "pareto.png", "fast_vs_rendered.csv",
+OUTPUT_NAMES = ("run.json", "trials.parquet", "rendered_curves.parquet", "sheet_curves.parquet", "sheet_frames.parquet",
+                "trials.csv", "pareto.csv", "README.md", "pareto.png", "fast_vs_rendered.csv",
                 "fast_vs_rendered.png", "rendered_curves.csv", "rendered")
+
+
+def _rebuild_design(out) -> Path:
+    from mirrorbench.design.report import rebuild
+
+    return rebuild(out)
 
 
 def _publish(stage: Path, out: Path) -> None:
@@ -88,9 +100,13 @@ def _publish(stage: Path, out: Path) -> None:
 def run_design(space, out: Path, trials=None, render_top=None, workers=1, seed=None, cache="cache", sheets=3,
                frames=True, progress=True, command="mirrorbench design") -> dict:
     """Search, re-score, write every output into ``out``; returns the tables and timings."""
+    import json
+
     import pandas as pd
 
-    from mirrorbench.design import plots, report
+    from mirrorbench.atomic_io import atomic_write_text
+    from mirrorbench.dataset.provenance import dataset_code_hash
+    from mirrorbench.design import report
     from mirrorbench.design.fast import approach_rate_curves, make_context
     from mirrorbench.design.rendered import renderable, rendered_level, sheet_frames
     from mirrorbench.design.search import pareto_mask, rank_for_rendering, run_search
@@ -116,7 +132,7 @@ def run_design(space, out: Path, trials=None, render_top=None, workers=1, seed=N
         r["design_id"] = "paper_rig" if r["is_paper_rig"] else f"t{r['trial']:04d}"
     chosen = rank_for_rendering(rows, mask, render_top, renderable)
     ctx = make_context(space)
-    t_ren = 0.0
+    t_ren, n_cached, n_made = 0.0, 0, 0
     rendered_rows, curves = [], None
     if render_top > 0:
         designs = {"paper_rig": space.paper, **{rows[i]["design_id"]: {k: rows[i][k] for k in space.variables} for i in chosen}}
@@ -124,6 +140,7 @@ def run_design(space, out: Path, trials=None, render_top=None, workers=1, seed=N
         res = rendered_level(space, designs, out / "rendered", cache_dir=cache, workers=workers, progress=progress)
         t_ren = time.perf_counter() - t1
         curves = res["curves"]
+        n_cached, n_made = res["datasets_cached"], res["datasets_made"]
         by_id = {r["design_id"]: r for r in rows}
         for did, rec in res["rows"].items():
             src = by_id[did]
@@ -132,38 +149,40 @@ def run_design(space, out: Path, trials=None, render_top=None, workers=1, seed=N
                                   "level": "rendered", **rec})
         for i in chosen:
             rows[i]["rendered_id"] = rows[i]["design_id"]
-    trials_df = pd.DataFrame(rows + rendered_rows)
-    report.write_csv(trials_df, out / "trials.csv")
-    keep = trials_df["on_front"] | trials_df["is_paper_rig"] | (trials_df["level"] == "rendered")
-    report.write_csv(trials_df[keep], out / "pareto.csv")
-    pairs = None
-    if rendered_rows:
-        pairs = report.fast_vs_rendered(trials_df)
-        report.write_csv(pairs, out / "fast_vs_rendered.csv")
-        report.write_csv(curves.rename(columns={"variant": "design_id"}), out / "rendered_curves.csv")
-        plots.fast_vs_rendered_plot(pairs, out / "fast_vs_rendered.png")
-    plots.pareto_plot(trials_df, out / "pareto.png", f"{f.name}: {len(rows) - 1} designs + the paper's rig (red star)")
+    trials_df = report.ordered(pd.DataFrame(rows + rendered_rows))
 
     t2 = time.perf_counter()
     sheet_ids = ["paper_rig"] + ([rows[i]["design_id"] for i in chosen] if chosen else
                                  [rows[i]["design_id"] for i in rank_for_rendering(rows, mask, sheets, lambda r: True)])
     by_id = {r["design_id"]: r for r in rows}
+    sheet_curves, sheet_images = [], {}
     for did in sheet_ids:
         r = by_id[did]
         design = {k: r[k] for k in space.variables}
-        cf = approach_rate_curves(ctx, design)
-        cr = curves[curves["variant"] == did] if curves is not None else None
-        imgs = sheet_frames(space, design, _sheet_distances(r)) if frames and design["dictionary"] == "nested" else []
-        title = (f"{did}{' (the paper rig)' if r['is_paper_rig'] else ''}: tilt {r['mirror_tilt_deg']:.1f} deg, "
-                 f"pitch {r['camera_pitch_deg']:.1f} deg, {r['height_m']:.2f} m, mirror {r['mirror_length_m'] * 1000:.0f} x "
-                 f"{r['mirror_width_m'] * 1000:.0f} mm, marker {r['outer_marker_m'] * 100:.1f} cm {r['dictionary']}; "
-                 f"blind {r['blind_spot_m']:.2f} m, range {r['range_50_m']:.1f} / {r['range_90_m']:.1f} m, "
-                 f"pose {r['pose_error_cm']:.2f} cm, no marker {r['no_marker_frac']:.2f}"
-                 + ("" if imgs or not frames else "\n(no frames: the renderer draws only the nested DICT_5X5_50 marker)"))
-        plots.design_sheet(r, cf, cr, imgs, out / f"sheet_{did}.png", title)
+        sheet_curves.append(approach_rate_curves(ctx, design).assign(design_id=did))
+        sheet_images[did] = (sheet_frames(space, design, _sheet_distances(r))
+                             if frames and design["dictionary"] == "nested" else [])
     t_sheets = time.perf_counter() - t2
-    timings = {"fast_s": t_fast, "rendered_s": t_ren, "sheets_s": t_sheets, "workers": workers, "seed": seed}
-    report.write_readme(out, space, ctx, trials_df, pairs, timings, command)
+
+    # the result tables, then every derived output from them alone (what `mirrorbench report` runs)
+    report.write_parquet(trials_df, out / report.TRIALS_TABLE)
+    if curves is not None:
+        report.write_parquet(curves, out / report.CURVES_TABLE)
+    sc = pd.concat(sheet_curves, ignore_index=True)
+    report.write_parquet(sc[["design_id", *[c for c in sc.columns if c != "design_id"]]], out / report.SHEET_CURVES_TABLE)
+    report.write_parquet(report.frames_table(sheet_images), out / report.SHEET_FRAMES_TABLE, **report.FRAMES_COMPRESSION)
+    timings = {"fast_s": t_fast, "rendered_s": t_ren, "sheets_s": t_sheets,
+               "datasets_cached": n_cached, "datasets_made": n_made,
+               "sheet_frames": sum(len(v) for v in sheet_images.values())}
+    info = {"kind": "design", "design_file": str(space.source), "command": command, "seed": int(seed),
+            "trials": int(trials), "render_top": int(render_top), "workers": int(workers), "frames": bool(frames),
+            "sheets": sheet_ids, "cache": str(cache), "timings": timings,
+            "facts": report.readme_facts(space, ctx),
+            "dataset_code_hash": dataset_code_hash()[:8], "reuse_stale": False,
+            "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+    atomic_write_text(out / "run.json", json.dumps(info, indent=2) + "\n")
+    report.rebuild(out)
+    pairs = report.fast_vs_rendered(trials_df) if rendered_rows else None
     return {"trials": trials_df, "pairs": pairs, "curves": curves, "timings": timings}
 
 

@@ -26,6 +26,7 @@ frame differs from the frame without the marker.
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 
@@ -182,7 +183,9 @@ def rendered_level(space, designs: dict, out_dir, cache_dir="cache", workers: in
     distances = list(r.distances_m if distances is None else distances)
     variants = {did: scene_overrides(d) for did, d in designs.items()}
     exp_a = _experiment(space, "design_approach", variants, {"rig.distance_m": distances}, frames, spp, extra_overrides)
+    t0 = time.time()
     a_dir = run_experiment(exp_a, f"{out_dir}/approach", cache_dir=cache_dir, progress=progress, workers=workers)
+    reuse = [_cache_reuse(a_dir, t0)]
     fr = pd.read_parquet(a_dir / "frames.parquet")
     curves = approach_curves(fr)
     rows = {did: scores_from_curves(curves[curves["variant"] == did]) for did in designs}
@@ -190,14 +193,34 @@ def rendered_level(space, designs: dict, out_dir, cache_dir="cache", workers: in
     t_dir = None
     if tv:
         exp_t = _experiment(space, "design_touchdown", tv, {}, frames, spp, extra_overrides)
+        t0 = time.time()
         t_dir = run_experiment(exp_t, f"{out_dir}/touchdown", cache_dir=cache_dir, progress=progress, workers=workers)
+        reuse.append(_cache_reuse(t_dir, t0))
         ts = touchdown_scores(pd.read_parquet(t_dir / "poses.parquet"), pd.read_parquet(t_dir / "frames.parquet"), meta)
         for did, rec in ts.items():
             rows[did].update(rec)
     for did in rows:
         rows[did].setdefault("pose_error_cm", math.nan)
         rows[did]["no_marker_frac"] = math.nan
-    return {"rows": rows, "curves": curves, "approach_dir": a_dir, "touchdown_dir": t_dir}
+    return {"rows": rows, "curves": curves, "approach_dir": a_dir, "touchdown_dir": t_dir,
+            "datasets_cached": sum(c for c, _m in reuse), "datasets_made": sum(m for _c, m in reuse)}
+
+
+def _cache_reuse(run_dir, started: float) -> tuple[int, int]:
+    """(datasets the run found complete in the render cache, datasets it made): a dataset whose
+    completion mark predates the run's start was reused."""
+    import json
+    from pathlib import Path
+
+    info = json.loads((Path(run_dir) / "run.json").read_text())
+    cached = made = 0
+    for ds in sorted({d["dataset"] for d in info["datasets"]}):   # a dataset two points share counts once
+        mark = Path(ds) / ".complete"
+        if mark.is_file() and mark.stat().st_mtime < started:
+            cached += 1
+        else:
+            made += 1
+    return cached, made
 
 
 # ----------------------------------------------------------------------------- image-level visibility

@@ -123,44 +123,43 @@ def pose_model_at_pose_accuracy(ctx, distances) -> list[float]:
     return [pose_error_cm(cam, geom, T_cam_marker_flat(mount, 1.5, d), side, ctx.corner_sigma_px) for d in distances]
 
 
-def write_readme(out: Path, space, ctx, trials, pairs, timings: dict, command: str) -> None:
+def write_readme(out: Path, info: dict, trials, pairs, sheet_names) -> None:
+    """README.md from ``run.json`` (``info``: the design file's facts, timings, command) and the tables."""
     from mirrorbench.atomic_io import atomic_write_text
 
-    f = space.file
+    fx, timings, command = info["facts"], info["timings"], info["command"]
     opt = trials[trials["level"] == "optics"]
     paper = opt[opt["is_paper_rig"]].iloc[0]
     front = opt[opt["on_front"]].sort_values(["blind_spot_m", "range_50_m"], ascending=[True, False])
     n_feas = int(opt["feasible"].sum())
-    L = [f"# Design search: {f.name}", "", f.description, "",
-         f"Design file `{Path(space.source).name}`; base scene `{f.scene}`. Command: `{command}`.", "",
-         f"- {len(opt) - 1} designs searched by optuna's NSGA-II sampler (population {f.search.population}, "
-         f"seed {timings.get('seed', f.search.seed)}), plus the paper's rig (trial 0); {n_feas} meet the constraints; "
+    L = [f"# Design search: {fx['name']}", "", fx["description"], "",
+         f"Design file `{fx['design_file_name']}`; base scene `{fx['scene']}`. Command: `{command}`.", "",
+         f"- {len(opt) - 1} designs searched by optuna's NSGA-II sampler (population {fx['population']}, "
+         f"seed {info['seed']}), plus the paper's rig (trial 0); {n_feas} meet the constraints; "
          f"{len(front)} are on the Pareto front.",
-         f"- Time: optics level {timings.get('fast_s', math.nan):.0f} s "
-         f"({timings.get('fast_s', math.nan) / max(1, len(opt)):.2f} s per design, {timings.get('workers', 1)} worker(s)); "
-         f"rendered level {timings.get('rendered_s', 0.0):.0f} s; sheets {timings.get('sheets_s', 0.0):.0f} s.", "",
+         "- Time: " + time_line(info, len(opt)), "",
          "## Design space", "", "| variable | searched |", "|---|---|"]
-    L += [f"| `{k}` | {v} |" for k, v in design_space_summary(space)]
-    c = f.constraints
+    L += [f"| `{k}` | {v} |" for k, v in fx["design_space"]]
+    c, m = fx["constraints"], fx["mass"]
     L += ["", f"`inner_marker_m` = `outer_marker_m` / 7 for the nested marker (its inner marker fills the outer's "
           "centre cell), 0 for a single-marker dictionary. Constraints: mirror + mount mass <= "
-          f"{c.max_mass_g:g} g (mount {f.mass.mount_mass_g:g} g scaled by the mirror's area, plus a "
-          f"{f.mass.mirror_thickness_m * 1000:g} mm plate at {f.mass.mirror_density_kg_m3:g} kg/m^3); the mirror "
-          f"covers at most {c.max_mirror_frame_share:g} of the frame; a top view "
-          f"{'required' if c.require_top_view else 'not required'}.", "",
+          f"{c['max_mass_g']:g} g (mount {m['mount_mass_g']:g} g scaled by the mirror's area, plus a "
+          f"{m['mirror_thickness_m'] * 1000:g} mm plate at {m['mirror_density_kg_m3']:g} kg/m^3); the mirror "
+          f"covers at most {c['max_mirror_frame_share']:g} of the frame; a top view "
+          f"{'required' if c['require_top_view'] else 'not required'}.", "",
          "## The optics level (fast) and where its numbers come from", "",
          "- **Blind spot** (`blind_spot_m`): the floor along the heading seen by neither view's chief rays at the "
          "flight height (`mirrorbench.optics.coverage.view_coverage`), as `reports/coverage/` tabulates it.",
          f"- **Range** (`range_50_m`, `range_90_m`, intervals `_lo`/`_hi`): the flat outer marker wholly in the "
          f"forward view, its image's size (sqrt of the projected area) and foreshortening against the calibrated "
-         f"stream's limits (`{f.fast.limits_csv}`, `mirrorbench.design.limits` states the model), defocus gate "
+         f"stream's limits (`{fx['limits_csv']}`, `mirrorbench.design.limits` states the model), defocus gate "
          "(blur circle wider than a cell: unreadable).",
          f"- **Pose error** (`pose_error_cm`): top view, marker at the footprint's centre, touchdown heights "
-         f"{', '.join(f'{h:g}' for h in f.landing.touchdown_heights_m)} m; first-order propagation of corner noise "
-         f"sigma = {ctx.corner_sigma_px:.3f} px per coordinate (the median corner RMSE of correct detections in "
-         f"`{f.fast.pose_detections}` / sqrt 2) through the pose Jacobian; RMS 3-D error, worst height.",
+         f"{', '.join(f'{h:g}' for h in fx['touchdown_heights_m'])} m; first-order propagation of corner noise "
+         f"sigma = {fx['corner_sigma_px']:.3f} px per coordinate (the median corner RMSE of correct detections in "
+         f"`{fx['pose_detections']}` / sqrt 2) through the pose Jacobian; RMS 3-D error, worst height.",
          f"- **No marker** (`no_marker_frac`): the share of the nominal landing (approach at the flight height from "
-         f"{f.landing.start_distance_m:g} m, then the descent keeping the marker at the top view's centre) where no "
+         f"{fx['start_distance_m']:g} m, then the descent keeping the marker at the top view's centre) where no "
          "part is detected at rate >= 0.5.", "",
          "## The paper's rig", ""]
     L += _table(opt[opt["is_paper_rig"]], ["blind_near_m", "blind_far_m", "blind_spot_m", "range_50_m", "range_90_m",
@@ -168,7 +167,7 @@ def write_readme(out: Path, space, ctx, trials, pairs, timings: dict, command: s
                                              "no_marker_frac", "mass_g", "mirror_frame_share"])
     L += ["", f"Blind spot {paper['blind_near_m']:.2f}-{paper['blind_far_m']:.2f} m at {paper['height_m']:g} m "
           "(`reports/coverage/` reports 1.27-2.43 m at 1.5 m: the same model, tested)."]
-    ref = references(space)
+    ref = fx["references"]
     if "range" in ref:
         r = ref["range"]
         L += [f"Upright 25 cm marker face-on (the range study's configuration): the optics level puts rate 0.5 at "
@@ -183,8 +182,7 @@ def write_readme(out: Path, space, ctx, trials, pairs, timings: dict, command: s
                       "side (an extrapolation of the GLM), so the fast level's 0.9 ranges are pessimistic. "
                       "Not tuned: the limits are used as measured.")]
     if "pose" in ref:
-        ds = [d for d, _e, _n in ref["pose"]]
-        model = pose_model_at_pose_accuracy(ctx, ds)
+        model = fx["pose_model_cm"]
         L += ["", "Pose model against the pose-accuracy study (paper's rig at 1.5 m, 25 cm marker, top view, "
               "OpenCV + CRA, IPPE_SQUARE, median translation error):", "",
               "| marker distance (m) | measured median (cm) | poses | optics level RMS (cm) |", "|---|---|---|---|"]
@@ -199,23 +197,151 @@ def write_readme(out: Path, space, ctx, trials, pairs, timings: dict, command: s
     if len(front) > 25:
         L += ["", f"({len(front) - 25} more in `pareto.csv`.)"]
     if pairs is not None and len(pairs):
+        rd = fx["rendered"]
         L += ["", "## Rendered level: where the optics level was wrong", "", "![fast vs rendered](fast_vs_rendered.png)", "",
-              f"Each design rendered at the same {len(f.rendered.distances_m)} distances, {f.rendered.frames} frames each, "
-              f"seed {f.rendered.seed} (paired), {f.rendered.spp} spp, detector `{f.rendered.detector}`, scene overrides "
-              f"{dict(f.rendered.scene_overrides)}; rates with Wilson 95 % intervals in `rendered_curves.csv`.", ""]
+              f"Each design rendered at the same {len(rd['distances_m'])} distances, {rd['frames']} frames each, "
+              f"seed {rd['seed']} (paired), {rd['spp']} spp, detector `{rd['detector']}`, scene overrides "
+              f"{rd['scene_overrides']}; rates with Wilson 95 % intervals in `rendered_curves.csv`.", ""]
         L += _table(pairs, ["design_id", "blind_spot_fast", "blind_spot_rendered", "blind_step_m", "blind_spot_agrees",
                             "range_50_fast", "range_50_rendered", "range_50_agrees", "range_90_fast", "range_90_rendered",
                             "range_90_agrees", "pose_error_fast", "pose_error_rendered"])
         L += [""] + [_disagreement(p) for _, p in pairs.iterrows()]
         L += [""] + _summary(pairs)
     L += ["", "## Design sheets", ""]
-    L += [f"- [`{p.name}`]({p.name})" for p in sorted(out.glob("sheet_*.png"))]
+    L += [f"- [`{n}`]({n})" for n in sorted(sheet_names)]
     L += ["", "## Files", "",
           "- `trials.csv`: every evaluated design and level; `pareto.csv`: the front, the paper's rig and the rendered rows;",
           "- `fast_vs_rendered.csv`, `rendered_curves.csv` (per design and distance), `rendered/` (the runs' tables);",
-          "- `pareto.png`, `fast_vs_rendered.png`, `sheet_*.png`.", "",
+          "- `pareto.png`, `fast_vs_rendered.png`, `sheet_*.png`;",
+          "- `run.json` and the tables everything above is drawn from (`trials.parquet`, `rendered_curves.parquet`, "
+          "`sheet_curves.parquet`: the optics level's curves the sheets draw, `sheet_frames.parquet`: their rendered "
+          "frames): `mirrorbench report DIR` rebuilds this folder from them without rendering.", "",
           f"Reproduce: `{command}`."]
     atomic_write_text(out / "README.md", "\n".join(L) + "\n")
+
+
+def time_line(info: dict, n_designs: int) -> str:
+    """The README's time line: each level's time as measured, and how much of the rendered
+    level came from the render cache (a warm cache's time is not a from-scratch time)."""
+    t = info["timings"]
+    s = (f"optics level {t['fast_s']:.0f} s ({t['fast_s'] / max(1, n_designs):.2f} s per design, "
+         f"{info['workers']} worker(s)); rendered level {t['rendered_s']:.0f} s")
+    n_c, n_m = t.get("datasets_cached", 0), t.get("datasets_made", 0)
+    if n_c + n_m:
+        s += (f" ({n_c} of {n_c + n_m} sweep-point datasets reused from the render cache, {n_m} made in this run"
+              + (": a warm cache's time, not a run from scratch" if n_c else "") + ")")
+    s += f"; sheets {t['sheets_s']:.0f} s"
+    if t.get("sheet_frames"):
+        s += f" ({t['sheet_frames']} frames rendered)"
+    return s + "."
+
+
+def readme_facts(space, ctx) -> dict:
+    """What the README says about the design file, its inputs and the reference studies, as
+    measured when the search ran (kept in ``run.json``: a rebuild reads no other file)."""
+    f = space.file
+    c, m, r = f.constraints, f.mass, f.rendered
+    ref = references(space)
+    return {
+        "name": f.name, "description": f.description, "design_file_name": Path(space.source).name,
+        "scene": str(f.scene), "population": int(f.search.population),
+        "design_space": [[k, v] for k, v in design_space_summary(space)],
+        "constraints": {"max_mass_g": c.max_mass_g, "max_mirror_frame_share": c.max_mirror_frame_share,
+                        "require_top_view": bool(c.require_top_view)},
+        "mass": {"mount_mass_g": m.mount_mass_g, "mirror_thickness_m": m.mirror_thickness_m,
+                 "mirror_density_kg_m3": m.mirror_density_kg_m3},
+        "limits_csv": str(f.fast.limits_csv), "pose_detections": str(f.fast.pose_detections),
+        "touchdown_heights_m": [float(h) for h in f.landing.touchdown_heights_m],
+        "start_distance_m": float(f.landing.start_distance_m), "corner_sigma_px": float(ctx.corner_sigma_px),
+        "references": ref,
+        "pose_model_cm": (pose_model_at_pose_accuracy(ctx, [d for d, _e, _n in ref["pose"]]) if "pose" in ref else []),
+        "rendered": {"distances_m": [float(d) for d in r.distances_m], "frames": int(r.frames), "seed": int(r.seed),
+                     "spp": int(r.spp), "detector": str(r.detector), "scene_overrides": repr(dict(r.scene_overrides))},
+    }
+
+
+# ----------------------------------------------------------------------------- tables -> every output
+TRIALS_TABLE = "trials.parquet"
+CURVES_TABLE = "rendered_curves.parquet"
+SHEET_CURVES_TABLE = "sheet_curves.parquet"
+SHEET_FRAMES_TABLE = "sheet_frames.parquet"
+
+
+def write_parquet(df, path: Path, **kw) -> None:
+    from mirrorbench.atomic_io import atomic_write
+
+    atomic_write(path, lambda p: df.to_parquet(p, index=False, **kw), suffix=".parquet")
+
+
+#: The sheets' frames (raw sRGB bytes) compress 3x better with zstd than with the default snappy.
+FRAMES_COMPRESSION = {"compression": "zstd", "compression_level": 19}
+
+
+def frames_table(sheet_images: dict):
+    """{design id: [(distance, HxWx3 uint8)]} -> one row per frame (bytes with their shape)."""
+    import pandas as pd
+
+    rows = [{"design_id": did, "index": i, "distance_m": float(d), "height": int(img.shape[0]),
+             "width": int(img.shape[1]), "channels": int(img.shape[2]), "pixels": np.ascontiguousarray(img).tobytes()}
+            for did, imgs in sheet_images.items() for i, (d, img) in enumerate(imgs)]
+    cols = ["design_id", "index", "distance_m", "height", "width", "channels", "pixels"]
+    return pd.DataFrame(rows, columns=cols)
+
+
+def _frames_of(table, did) -> list:
+    g = table[table["design_id"] == did].sort_values("index")
+    return [(float(r["distance_m"]), np.frombuffer(r["pixels"], np.uint8).reshape(int(r["height"]), int(r["width"]),
+                                                                                  int(r["channels"])))
+            for _, r in g.iterrows()]
+
+
+def rebuild(out) -> Path:
+    """Every derived output of a design run -- ``trials.csv``, ``pareto.csv``, ``fast_vs_rendered.csv``,
+    ``rendered_curves.csv``, the plots, the sheets and ``README.md`` -- from ``run.json`` and the
+    Parquet tables alone (no rendering, no design file). ``mirrorbench design`` writes the tables
+    and then calls this: one code path."""
+    import json
+
+    import pandas as pd
+
+    from mirrorbench.design import plots
+
+    out = Path(out)
+    info = json.loads((out / "run.json").read_text())
+    trials = pd.read_parquet(out / TRIALS_TABLE)
+    write_csv(trials, out / "trials.csv")
+    keep = trials["on_front"] | trials["is_paper_rig"] | (trials["level"] == "rendered")
+    write_csv(trials[keep], out / "pareto.csv")
+    curves = pd.read_parquet(out / CURVES_TABLE) if (out / CURVES_TABLE).is_file() else None
+    pairs = None
+    if (trials["level"] == "rendered").any():
+        pairs = fast_vs_rendered(trials)
+        write_csv(pairs, out / "fast_vs_rendered.csv")
+        write_csv(curves.rename(columns={"variant": "design_id"}), out / "rendered_curves.csv")
+        plots.fast_vs_rendered_plot(pairs, out / "fast_vs_rendered.png")
+    opt = trials[trials["level"] == "optics"]
+    plots.pareto_plot(trials, out / "pareto.png",
+                      f"{info['facts']['name']}: {len(opt) - 1} designs + the paper's rig (red star)")
+    sheet_curves = pd.read_parquet(out / SHEET_CURVES_TABLE)
+    frames = pd.read_parquet(out / SHEET_FRAMES_TABLE)
+    by_id = {r["design_id"]: r for _, r in opt.iterrows()}
+    names = []
+    for did in info["sheets"]:
+        r = by_id[did]
+        cf = sheet_curves[sheet_curves["design_id"] == did].drop(columns="design_id").reset_index(drop=True)
+        cr = curves[curves["variant"] == did] if curves is not None else None
+        imgs = _frames_of(frames, did)
+        title = (f"{did}{' (the paper rig)' if r['is_paper_rig'] else ''}: tilt {r['mirror_tilt_deg']:.1f} deg, "
+                 f"pitch {r['camera_pitch_deg']:.1f} deg, {r['height_m']:.2f} m, mirror {r['mirror_length_m'] * 1000:.0f} x "
+                 f"{r['mirror_width_m'] * 1000:.0f} mm, marker {r['outer_marker_m'] * 100:.1f} cm {r['dictionary']}; "
+                 f"blind {r['blind_spot_m']:.2f} m, range {r['range_50_m']:.1f} / {r['range_90_m']:.1f} m, "
+                 f"pose {r['pose_error_cm']:.2f} cm, no marker {r['no_marker_frac']:.2f}"
+                 + ("" if imgs or not info["frames"] else
+                    "\n(no frames: the renderer draws only the nested DICT_5X5_50 marker)"))
+        plots.design_sheet(r, cf, cr, imgs, out / f"sheet_{did}.png", title)
+        names.append(f"sheet_{did}.png")
+    write_readme(out, info, trials, pairs, names)
+    return out / "README.md"
 
 
 def _summary(pairs) -> list[str]:
