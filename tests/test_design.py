@@ -83,6 +83,7 @@ def test_paper_rig_blind_spot_is_what_reports_coverage_reports(fast_run):
     assert abs(float(paper["blind_spot_m"]) - (far - near)) < 0.011
 
 
+@pytest.mark.slow
 def test_same_trials_and_seed_give_the_same_trials_csv(fast_run, tmp_path):
     p, out = fast_run
     again, other, par = tmp_path / "again", tmp_path / "other", tmp_path / "par"

@@ -72,6 +72,7 @@ def test_compare_errors(tmp_path, capsys, compare, field):
     assert not out.exists()
 
 
+@pytest.mark.slow
 def test_compare_group_report_end_to_end(tmp_path):
     exp = experiment(tmp_path, '''[compare]
 frames = "synthetic"

@@ -34,6 +34,7 @@ success_rate_min = 0.5
     return p
 
 
+@pytest.mark.slow
 def test_landing_report_contract_and_resume(tmp_path, capsys, monkeypatch):
     exp = experiment(tmp_path)
     out = tmp_path / "report"

@@ -39,6 +39,7 @@ def _ids(exp: Path) -> list:
     return [j["id"] for j in _jobs(load_experiment(exp))]
 
 
+@pytest.mark.slow
 def test_workers_write_the_serial_files(tmp_path):
     """One landing per controller serially and with --workers 2: every file the same, byte for byte,
     apart from the named time fields."""
@@ -111,6 +112,7 @@ def inprocess_cluster():
         c.close()
 
 
+@pytest.mark.slow
 def test_scheduler_retries_once_then_names_the_failed_landing(tmp_path, capsys, monkeypatch, inprocess_cluster):
     from mirrorbench.flight import montecarlo
 

@@ -24,6 +24,7 @@ def test_every_report_folder_has_a_run_json_with_provenance():
         assert "dataset_code_hash" in info and "reuse_stale" in info, d.name
 
 
+@pytest.mark.slow  # every committed report rebuilt (1.5-3.6 s each): in make test, not in the fast loop
 @pytest.mark.parametrize("folder", FOLDERS, ids=[p.name for p in FOLDERS])
 def test_report_rebuilds_byte_for_byte(folder, tmp_path, monkeypatch):
     info = json.loads((folder / "run.json").read_text())
