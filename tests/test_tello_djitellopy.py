@@ -24,24 +24,20 @@ DJT_PY = ROOT / ".venv-djitellopy" / "bin" / "python"
 MB = ROOT / ".venv" / "bin" / "mirrorbench"
 
 
-@pytest.mark.netns
-@pytest.mark.render
-def test_stock_djitellopy_session(tmp_path):
-    require_netns()
-    if not DJT_PY.exists():
-        pytest.fail(f"{DJT_PY} missing: run `make djitellopy-venv` (`make test` and `make setup` do)")
+def _emulator_and_script(emu_cmd, script_cmd, *, cwd, env=None, settle_s, timeout_s):
+    """The emulator (``emu_cmd``) as the drone in its namespace and a djitellopy script
+    (``script_cmd``) in the laptop's; returns the script's last JSON line (parsed), its stderr, the
+    emulator's stderr and exit code."""
     with drone_and_laptop() as (ns_drone, ns_laptop):
-        emu = popen_in(ns_drone, [MB, "tello-sim", "--host", DRONE_IP, "--frames", "render",
-                                  "--scale", "0.25", "--spp", "2", "--fps", "15", "--log", tmp_path / "emu"],
-                       cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        emu = popen_in(ns_drone, emu_cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                       text=True)
         try:
-            time.sleep(1.0)  # the emulator answers within 2 s; djitellopy's connect() does not wait
+            time.sleep(settle_s)  # the emulator answers within 2 s; djitellopy's connect() does not wait
             assert emu.poll() is None, emu.communicate()[1]
-            client = popen_in(ns_laptop, [DJT_PY, ROOT / "tests" / "djitellopy_session.py",
-                                          tmp_path / "frame.npy"],
-                              cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+            client = popen_in(ns_laptop, script_cmd, cwd=cwd, env=env, stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True)
             try:
-                out, err = client.communicate(timeout=120)
+                out, err = client.communicate(timeout=timeout_s)
             finally:
                 stop(client, timeout=5)
         finally:
@@ -49,7 +45,20 @@ def test_stock_djitellopy_session(tmp_path):
             emu_err = emu.stderr.read() if emu.stderr else ""
     lines = [ln for ln in out.splitlines() if ln.startswith("{")]
     assert lines, f"no result from the djitellopy script\n{err[-3000:]}\n{emu_err[-2000:]}"
-    res = json.loads(lines[-1])
+    return json.loads(lines[-1]), err, emu_err, rc
+
+
+@pytest.mark.netns
+@pytest.mark.render
+def test_stock_djitellopy_session(tmp_path):
+    require_netns()
+    if not DJT_PY.exists():
+        pytest.fail(f"{DJT_PY} missing: run `make djitellopy-venv` (`make test` and `make setup` do)")
+    res, err, emu_err, rc = _emulator_and_script(
+        [MB, "tello-sim", "--host", DRONE_IP, "--frames", "render", "--scale", "0.25", "--spp", "2", "--fps", "15",
+         "--log", tmp_path / "emu"],
+        [DJT_PY, ROOT / "tests" / "djitellopy_session.py", tmp_path / "frame.npy"],
+        cwd=tmp_path, settle_s=1.0, timeout_s=120)
     print("djitellopy session:", {k: v for k, v in res.items() if k != "state_keys"})
     assert "error" not in res, f"{res}\n{err[-3000:]}\n{emu_err[-2000:]}"
     assert res["steps"] == ["connect", "battery", "state", "frame", "takeoff", "rc", "land"]
@@ -89,28 +98,12 @@ def test_stock_djitellopy_tello_flies_our_landing_through_the_adapter(tmp_path):
         pytest.fail(f"{DJT_PY} missing: run `make djitellopy-venv` (`make test` and `make setup` do)")
     params = _validated_params(tmp_path / "validated_params.toml")
     env = dict(os.environ, PYTHONPATH=str(ROOT))
-    with drone_and_laptop() as (ns_drone, ns_laptop):
-        emu = popen_in(ns_drone, [sys.executable, "-m", "mirrorbench.cli", "tello-sim", "--host", DRONE_IP,
-                                  "--frames", "synthetic", "--scale", "0.5", "--fps", "15", "--start-distance", "2.7",
-                                  "--start-lateral", "0.1", "--log", tmp_path / "emu"],
-                       cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        try:
-            time.sleep(1.5)
-            assert emu.poll() is None, emu.communicate()[1]
-            client = popen_in(ns_laptop, [DJT_PY, ROOT / "tests" / "djitellopy_landing.py", params,
-                                          ROOT / "scenes" / "table1_indoor.toml", tmp_path / "flight",
-                                          sysconfig.get_paths()["purelib"]],
-                              cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-            try:
-                out, err = client.communicate(timeout=150)
-            finally:
-                stop(client, timeout=5)
-        finally:
-            rc = stop(emu)
-            emu_err = emu.stderr.read() if emu.stderr else ""
-    lines = [ln for ln in out.splitlines() if ln.startswith("{")]
-    assert lines, f"no result from the script\n{err[-3000:]}\n{emu_err[-2000:]}"
-    res = json.loads(lines[-1])
+    res, err, emu_err, rc = _emulator_and_script(
+        [sys.executable, "-m", "mirrorbench.cli", "tello-sim", "--host", DRONE_IP, "--frames", "synthetic",
+         "--scale", "0.5", "--fps", "15", "--start-distance", "2.7", "--start-lateral", "0.1", "--log", tmp_path / "emu"],
+        [DJT_PY, ROOT / "tests" / "djitellopy_landing.py", params, ROOT / "scenes" / "table1_indoor.toml",
+         tmp_path / "flight", sysconfig.get_paths()["purelib"]],
+        cwd=tmp_path, env=env, settle_s=1.5, timeout_s=150)
     print("djitellopy landing:", {k: res.get(k) for k in ("landed", "end_reason", "duration_s", "adapter")})
     assert "error" not in res, f"{res}\n{err[-3000:]}"
     assert ".venv-djitellopy" in res["djitellopy"]  # the stock package of its own venv
