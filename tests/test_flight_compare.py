@@ -11,6 +11,7 @@ import pytest
 
 from mirrorbench.cli import main
 from mirrorbench.flight.compare import compare_tables, label
+from test_flight_landing import experiment as landing_experiment
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -38,25 +39,7 @@ def test_shipped_compare_group_is_paired_capped_and_cheap():
 
 
 def experiment(tmp_path: Path, compare: str) -> Path:
-    p = tmp_path / "landing.toml"
-    p.write_text(f'''name = "compare_test"
-scene = "{ROOT / 'scenes' / 'table1_indoor.toml'}"
-controllers = ["paper"]
-landings = 1
-seed = 4
-[start]
-distance_m = [2.6, 2.8]
-lateral_m = [-0.1, 0.1]
-height_m = 1.5
-[params.fidelity]
-frames = "synthetic"
-[replay]
-flights = 0
-[criteria]
-success_rate_min = 0.5
-{compare}
-''')
-    return p
+    return landing_experiment(tmp_path, compare, name="compare_test", controllers=("paper",), seed=4)
 
 
 @pytest.mark.parametrize("compare, field", [

@@ -12,13 +12,16 @@ from mirrorbench.flight.params import verify_validated_params
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def experiment(tmp_path: Path, extra: str = "") -> Path:
+def experiment(tmp_path: Path, extra: str = "", name: str = "landing_test", controllers=("cascade", "paper"),
+               seed: int = 2) -> Path:
+    """A one-landing synthetic-frame experiment in ``tmp_path`` (``extra``: more TOML tables)."""
     p = tmp_path / "landing.toml"
-    p.write_text(f'''name = "landing_test"
+    ctrl = ", ".join(f'"{c}"' for c in controllers)
+    p.write_text(f'''name = "{name}"
 scene = "{ROOT / 'scenes' / 'table1_indoor.toml'}"
-controllers = ["cascade", "paper"]
+controllers = [{ctrl}]
 landings = 1
-seed = 2
+seed = {seed}
 [start]
 distance_m = [2.6, 2.8]
 lateral_m = [-0.1, 0.1]
